@@ -1,0 +1,116 @@
+"""``bhr6p``: the command line.  The only module that parses arguments or reads files.
+
+Exit codes: 0 success, 2 bad input (one ``error:`` line on stderr), 1 failure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2
+        sys.stderr.write(f"error: {message}\n")
+        raise SystemExit(2)
+
+
+def _add_rollout(sub):
+    p = sub.add_parser("rollout", help="simulate a batch of worlds and summarize their metrics")
+    p.add_argument("--config", type=Path, help="YAML config (sections run, gait, engine, controller)")
+    p.add_argument("--terrain", help="terrain name (flat)")
+    p.add_argument("--batch", type=int, help="number of worlds")
+    p.add_argument("--seconds", type=float, help="simulated seconds per world")
+    p.add_argument("--seed", type=int, help="seed of the per-world keys")
+    p.add_argument("--speed-kmh", type=float, help="walking speed of the plan")
+    p.add_argument("--controller", help="hierarchical | spring_damper | position")
+    p.add_argument("--trace-every", type=int, default=None, help="control steps per trace sample (with --out)")
+    p.add_argument("--out", type=Path, help="folder for metrics.json, summary.json, traces.npz, config.yaml")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def _add_params(sub):
+    p = sub.add_parser("params", help="list the tunable controller parameters with defaults and bounds")
+    p.add_argument("--json", action="store_true")
+
+
+def build_parser():
+    parser = _Parser(prog="bhr6p", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_rollout(sub)
+    _add_params(sub)
+    return parser
+
+
+def _overrides(args) -> dict:
+    out = {}
+    for attr, key in (
+        ("terrain", "run.terrain"),
+        ("batch", "run.batch"),
+        ("seconds", "run.seconds"),
+        ("seed", "run.seed"),
+        ("controller", "run.controller"),
+        ("speed_kmh", "gait.speed_kmh"),
+        ("trace_every", "engine.trace_every"),
+    ):
+        value = getattr(args, attr, None)
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def _cmd_rollout(args) -> int:
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax.sim import runner
+
+    data = config_lib.load_yaml(args.config) if args.config else {}
+    cfg = config_lib.build(data, _overrides(args))
+    if args.out is not None and cfg.engine.trace_every == 0 and args.trace_every is None:
+        cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
+    result = runner.run(cfg, show_progress=not args.quiet)
+    summary = runner.summarize(result)
+    if args.out is not None:
+        runner.save(result, summary, cfg, args.out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(runner.format_summary(summary))
+    return 0
+
+
+def _cmd_params(args) -> int:
+    from bhr6p_jax.control import params as params_lib
+
+    rows = params_lib.describe()
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    width = max(len(r["name"]) for r in rows)
+    print(f"{'name':<{width}}  {'default':>24}  {'low':>10}  {'high':>10}  scale")
+    for r in rows:
+        default = ", ".join(f"{v:.4g}" for v in r["default"]) if isinstance(r["default"], list) else f"{r['default']:.4g}"
+        print(f"{r['name']:<{width}}  {default:>24}  {r['low']:>10.4g}  {r['high']:>10.4g}  {r['scale']}")
+    return 0
+
+
+COMMANDS = {"rollout": _cmd_rollout, "params": _cmd_params}
+
+
+def main(argv=None) -> int:
+    from bhr6p_jax import config as config_lib
+
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except config_lib.ConfigError as err:
+        sys.stderr.write(f"error: {err}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

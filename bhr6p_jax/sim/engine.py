@@ -1,0 +1,248 @@
+"""Batched closed-loop rollout: ``jit(vmap(scan(control step + MJX substeps)))``.
+
+One control step (period ``control_dt_s``) reads the sensors, asks the
+controller for per-leg ankle adjustments, turns planned pelvis and ankle poses
+plus adjustments into joint references by analytic leg inverse kinematics,
+writes them to the position servos and advances MJX by ``substeps`` physics
+steps.  Worlds are independent under ``vmap``: a world whose physics turns
+non-finite is flagged ``diverged`` and cannot touch any other world's numbers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from bhr6p_jax import metrics as metrics_lib
+from bhr6p_jax.control.base import Controller, Obs
+from bhr6p_jax.planning import Plan
+from bhr6p_jax.robot import constants as rc
+from bhr6p_jax.robot import kinematics as kin
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Static settings of a rollout (hashable; a change recompiles)."""
+
+    control_dt_s: float = 0.004
+    walk_start_s: float = 0.6  # metrics of speed start here (after the stand)
+    trace_every: int = 0  # control steps per trace sample; 0 = no traces
+    fall: metrics_lib.FallCriteria = field(default_factory=metrics_lib.FallCriteria)
+    joint_noise_rad: float = 0.0  # std of the initial joint perturbation per world
+    ft_noise_n: float = 0.0  # std of force/torque sensor noise per world and step
+    checkpoint_steps: bool = False  # jax.checkpoint each control step (for reverse mode)
+
+
+class WorldInit(NamedTuple):
+    qpos: jnp.ndarray  # (nq,)
+    key: jnp.ndarray  # PRNG key
+
+
+def substeps_for(mj_model: mujoco.MjModel, control_dt_s: float) -> int:
+    n = round(control_dt_s / mj_model.opt.timestep)
+    if n < 1 or abs(n * mj_model.opt.timestep - control_dt_s) > 1e-9:
+        raise ValueError(
+            f"control_dt_s={control_dt_s} is not a multiple of the physics timestep {mj_model.opt.timestep}"
+        )
+    return n
+
+
+def _rot_pitch_roll(pitch, roll):
+    cp, sp, cr, sr = jnp.cos(pitch), jnp.sin(pitch), jnp.cos(roll), jnp.sin(roll)
+    ry = jnp.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return ry @ rx
+
+
+def joint_references(pelvis_pos_m, ankle_pos_m, adjustment):
+    """Leg IK of the planned poses plus adjustments -> (2, 6) joint references."""
+    eye = jnp.eye(3)
+    qs = []
+    for leg in range(2):
+        ankle = ankle_pos_m[leg] + jnp.array([0.0, 0.0, 1.0]) * adjustment[leg, 0]
+        foot_rot = _rot_pitch_roll(adjustment[leg, 1], adjustment[leg, 2])
+        qs.append(kin.leg_ik(pelvis_pos_m, eye, ankle, foot_rot, leg))
+    return jnp.stack(qs)
+
+
+def initial_qpos(mj_model: mujoco.MjModel, plan: Plan):
+    """Standing pose of the plan's first instant, soles on the z = 0 plane."""
+    qpos = jnp.asarray(mj_model.qpos0, jnp.float32)
+    qpos = qpos.at[rc.ROOT_QPOS_ADR : rc.ROOT_QPOS_ADR + 3].set(plan.pelvis_pos_m[0])
+    qpos = qpos.at[rc.ROOT_QPOS_ADR + 3 : rc.ROOT_QPOS_ADR + 7].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
+    q_legs = joint_references(plan.pelvis_pos_m[0], plan.ankle_pos_m[0], jnp.zeros((2, 3)))
+    return qpos.at[jnp.asarray(rc.LEG_QPOS_ADR)].set(q_legs)
+
+
+def _observe(d: mjx.Data, plan_t, weight_n, noise):
+    force = d.sensordata[jnp.asarray(rc.FORCE_SENSOR_IDX)]
+    torque = d.sensordata[jnp.asarray(rc.TORQUE_SENSOR_IDX)]
+    foot_rot = d.site_xmat[jnp.asarray(rc.FT_SITE_IDS)].reshape(2, 3, 3)
+    wrench6 = kin.ground_wrench(force, torque, foot_rot) + noise  # (2, 6) [f, tau], foot frame
+    gen = kin.foot_generalized_force(wrench6)
+    quat = d.sensordata[jnp.asarray(rc.BODY_QUAT_IDX)]
+    obs = Obs(
+        wrench=gen,
+        wrench_des=plan_t.wrench_des,
+        ankle_height_planned_m=plan_t.ankle_height_m,
+        ankle_pos_planned_m=plan_t.ankle_pos_m,
+        support_planned=plan_t.support,
+        body_quat=quat,
+        gyro_rad_s=d.sensordata[jnp.asarray(rc.BODY_GYRO_IDX)],
+        joint_pos_rad=d.qpos[jnp.asarray(rc.LEG_QPOS_ADR)],
+        weight_n=weight_n,
+        time_s=plan_t.time_s,
+    )
+    return obs, wrench6
+
+
+def measured_zmp(d: mjx.Data, wrench6):
+    """ZMP of both feet together from the ankle force/torque sensors (world x, y).
+
+    Each foot's wrench is rotated to the world and its centre of pressure taken
+    on that foot's sole plane; the ZMP is their Fz-weighted mean.
+    """
+    num = jnp.zeros(2)
+    fz_tot = 0.0
+    for leg in range(2):
+        sid = rc.FT_SITE_IDS[leg]
+        rot = d.site_xmat[sid].reshape(3, 3)
+        f_w = rot @ wrench6[leg, :3]
+        t_w = rot @ wrench6[leg, 3:]
+        a = d.site_xpos[sid]
+        h = rc.ANKLE_TO_SOLE_M
+        fz = jnp.maximum(f_w[2], 0.0)
+        px = a[0] * f_w[2] - t_w[1] - h * f_w[0]
+        py = a[1] * f_w[2] + t_w[0] - h * f_w[1]
+        num = num + jnp.where(f_w[2] > 0.0, jnp.array([px, py]), 0.0)
+        fz_tot = fz_tot + fz
+    return num / jnp.maximum(fz_tot, 1e-3)
+
+
+def _ctrl(ctrl, q_ref):
+    """Joint references (2, 6) into the servo control vector."""
+    return ctrl.at[jnp.asarray(rc.LEG_ACTUATOR_IDS)].set(q_ref)
+
+
+class Rollout(NamedTuple):
+    metrics: metrics_lib.Metrics
+    traces: dict
+
+
+def make_rollout(
+    mj_model: mujoco.MjModel,
+    controller: Controller,
+    cfg: EngineConfig,
+    model_in_axes: Any = None,
+    info_fn: Callable | None = None,
+):
+    """Build ``rollout(mjx_model, plan, params, inits) -> Rollout`` (jitted).
+
+    ``params`` and ``inits`` carry a leading world axis; ``mjx_model`` is
+    batched along the fields that ``model_in_axes`` marks ``0`` (``None``: one
+    model for all worlds).  ``info_fn(params, state, obs)`` may return a dict of
+    controller diagnostics to trace.
+    """
+    substeps = substeps_for(mj_model, cfg.control_dt_s)
+    weight_n = float(rc.ROBOT_WEIGHT_N)
+    dt = cfg.control_dt_s
+
+    def world(m: mjx.Model, plan: Plan, params, init: WorldInit):
+        key_j, key_n = jax.random.split(init.key)
+        qpos = init.qpos
+        if cfg.joint_noise_rad > 0.0:
+            leg_adr = jnp.asarray(rc.LEG_QPOS_ADR)
+            qpos = qpos.at[leg_adr].add(cfg.joint_noise_rad * jax.random.normal(key_j, (2, 6)))
+        d = mjx.make_data(m)
+        d = d.replace(qpos=qpos, ctrl=_ctrl(d.ctrl, qpos[jnp.asarray(rc.LEG_QPOS_ADR)]))
+        d = mjx.forward(m, d)
+        acc = metrics_lib.init_accum(plan.pelvis_pos_m[0, 0])
+        cstate = controller.init(params)
+
+        def control_step(carry, xs):
+            d, cstate, acc = carry
+            plan_t, k = xs
+            noise = jnp.zeros((2, 6))
+            if cfg.ft_noise_n > 0.0:
+                noise = cfg.ft_noise_n * jax.random.normal(jax.random.fold_in(key_n, k), (2, 6))
+            obs, wrench6 = _observe(d, plan_t, weight_n, noise)
+            adjustment, cstate_new = controller.step(params, cstate, obs, dt)
+            q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment)
+            d_in = d.replace(ctrl=_ctrl(d.ctrl, q_ref))
+
+            def physics(_, dd):
+                return mjx.step(m, dd)
+
+            d_new = jax.lax.fori_loop(0, substeps, physics, d_in)
+            finite = jnp.all(jnp.isfinite(d_new.qpos)) & jnp.all(jnp.isfinite(d_new.qvel))
+            # A diverged world keeps its last finite state so it stays cheap and
+            # its (frozen) metrics stay finite; it is flagged in the metrics.
+            keep = lambda new, old: jnp.where(finite, new, old)
+            d_next = d_new.replace(
+                qpos=keep(d_new.qpos, d.qpos),
+                qvel=keep(d_new.qvel, d.qvel),
+                qacc_warmstart=keep(d_new.qacc_warmstart, d.qacc_warmstart),
+            )
+            zmp = measured_zmp(d, wrench6)
+            pelvis_pos = d.qpos[rc.ROOT_QPOS_ADR : rc.ROOT_QPOS_ADR + 3]
+            pelvis_quat = d.qpos[rc.ROOT_QPOS_ADR + 3 : rc.ROOT_QPOS_ADR + 7]
+            ankle_z = jnp.stack([d.site_xpos[s][2] for s in rc.FT_SITE_IDS])
+            acc = metrics_lib.update(
+                acc,
+                crit=cfg.fall,
+                finite=finite,
+                time_s=plan_t.time_s,
+                walk_start_s=cfg.walk_start_s,
+                pelvis_pos_m=pelvis_pos,
+                pelvis_quat=pelvis_quat,
+                ankle_z_m=ankle_z,
+                fz_n=obs.wrench[:, 0],
+                fz_des_n=obs.wrench_des[:, 0],
+                zmp_m=zmp,
+                zmp_ref_m=plan_t.zmp_ref_m,
+                weight_n=weight_n,
+            )
+            trace = None
+            if cfg.trace_every:
+                trace = {
+                    "time_s": plan_t.time_s,
+                    "pelvis_pos_m": pelvis_pos,
+                    "pelvis_quat": pelvis_quat,
+                    "zmp_m": zmp,
+                    "zmp_ref_m": plan_t.zmp_ref_m,
+                    "wrench": obs.wrench,
+                    "wrench_des": obs.wrench_des,
+                    "joint_ref_rad": q_ref,
+                    "adjustment": adjustment,
+                }
+                if info_fn is not None:
+                    trace.update(info_fn(params, cstate, obs))
+            return (d_next, cstate_new, acc), trace
+
+        if cfg.checkpoint_steps:
+            control_step = jax.checkpoint(control_step)
+
+        n_steps = plan.time_s.shape[0]
+        ks = jnp.arange(n_steps)
+        if cfg.trace_every:
+            every = cfg.trace_every
+            n_chunks = n_steps // every
+            n_used = n_chunks * every
+            xs = jax.tree.map(lambda a: a[:n_used].reshape((n_chunks, every) + a.shape[1:]), (plan, ks))
+
+            def chunk(carry, xs_chunk):
+                carry, traces = jax.lax.scan(control_step, carry, xs_chunk)
+                return carry, jax.tree.map(lambda a: a[-1], traces)
+
+            (_, _, acc), traces = jax.lax.scan(chunk, (d, cstate, acc), xs)
+        else:
+            (_, _, acc), _ = jax.lax.scan(control_step, (d, cstate, acc), (plan, ks))
+            traces = {}
+        return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s), traces)
+
+    batched = jax.vmap(world, in_axes=(model_in_axes, None, 0, 0))
+    return jax.jit(batched)

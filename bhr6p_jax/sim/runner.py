@@ -1,0 +1,198 @@
+"""From a validated :class:`~bhr6p_jax.config.RunConfig` to metrics: the library API.
+
+``run(cfg)`` builds the model, the plan, the controller and the per-world
+initial states, compiles the batched rollout ahead of time (so compile and
+run are timed apart) and returns NumPy metrics per world.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bhr6p_jax import progress
+from bhr6p_jax.config import RunConfig
+from bhr6p_jax.sim import engine
+
+DEFAULT_TRACE_EVERY = 5  # 20 ms between trace samples at the 4 ms control period
+
+
+class Result(NamedTuple):
+    metrics: dict  # name -> np.ndarray with a leading world axis
+    traces: dict  # name -> np.ndarray (worlds, samples, ...)
+    compile_s: float
+    run_s: float
+    config: RunConfig
+
+
+def with_trace_every(cfg: RunConfig, every: int) -> RunConfig:
+    return dataclasses.replace(cfg, engine=dataclasses.replace(cfg.engine, trace_every=every))
+
+
+@functools.lru_cache(maxsize=None)
+def _model():
+    from bhr6p_jax.robot import constants
+
+    return constants.load_model()
+
+
+def controller_and_params(name: str, overrides: dict[str, Any]):
+    """The controller named ``name``, its parameters (with dotted overrides), its info function."""
+    from bhr6p_jax.control import params as params_lib
+
+    controller, params, info_fn = params_lib.make(name)
+    if overrides:
+        params = params_lib.replace_dotted(params, overrides)
+    return controller, params, info_fn
+
+
+def world_inits(mj_model, plan, batch: int, seed: int) -> engine.WorldInit:
+    qpos0 = engine.initial_qpos(mj_model, plan)
+    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
+    return engine.WorldInit(qpos=jnp.broadcast_to(qpos0, (batch,) + qpos0.shape), key=keys)
+
+
+def prepare(cfg: RunConfig, info: bool = False):
+    """Everything a rollout needs, without running it: (fn, args)."""
+    from mujoco import mjx
+
+    from bhr6p_jax.planning import make_plan
+
+    mj_model = _model()
+    gait = cfg.gait
+    plan = make_plan(gait, cfg.run.seconds)
+    controller, params, info_fn = controller_and_params(cfg.run.controller, cfg.controller)
+    ecfg = dataclasses.replace(cfg.engine, control_dt_s=gait.control_dt_s, walk_start_s=walk_start_s(gait))
+    fn = engine.make_rollout(mj_model, controller, ecfg, info_fn=info_fn if (info and ecfg.trace_every) else None)
+    batch = cfg.run.batch
+    params_b = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
+    inits = world_inits(mj_model, plan, batch, cfg.run.seed)
+    m = mjx.put_model(mj_model)
+    return fn, (m, plan, params_b, inits)
+
+
+def walk_start_s(gait) -> float:
+    """When steady walking begins: after the stand and the ramp-up steps."""
+    return float(gait.stand_s + gait.ramp_steps * gait.step_period_s)
+
+
+def run(cfg: RunConfig, show_progress: bool = True) -> Result:
+    show = show_progress
+    fn, args = prepare(cfg, info=True)
+    batch, secs = cfg.run.batch, cfg.run.seconds
+    with progress.phase(f"compiling rollout ({batch} worlds x {secs:g} s)", show) as c:
+        compiled = fn.lower(*args).compile()
+    with progress.phase("simulating", show) as r:
+        out = compiled(*args)
+        jax.block_until_ready(out)
+    metrics = {k: np.asarray(v) for k, v in out.metrics._asdict().items()}
+    traces = {k: np.asarray(v) for k, v in out.traces.items()}
+    return Result(metrics, traces, c["seconds"], r["seconds"], cfg)
+
+
+def _stats(x: np.ndarray) -> dict:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"median": None, "p95": None, "max": None}
+    return {"median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "max": float(np.max(x))}
+
+
+def summarize(result: Result) -> dict:
+    m = result.metrics
+    ok = ~m["diverged"]
+    n = int(m["fallen"].shape[0])
+    fallen = m["fallen"] & ok
+    fall_times = m["fall_time_s"][fallen]
+    mean = lambda v: float(np.mean(v[ok])) if ok.any() else None
+    return {
+        "fall_rate": float(np.mean(fallen)) if n else 0.0,
+        "falls": int(fallen.sum()),
+        "fall_time_s": _stats(fall_times) if fall_times.size else None,
+        "impact_peak_n": _stats(m["impact_peak_n"][ok]),
+        "impact_peak_body_weights": _stats(m["impact_peak_n"][ok] / weight_n()),
+        "speed_kmh": mean(m["speed_kmh"]),
+        "distance_m": mean(m["distance_m"]),
+        "zmp_rms_m": mean(m["zmp_rms_m"]),
+        "force_rms_n": mean(m["force_rms_n"]),
+        "diverged": int(m["diverged"].sum()),
+        "worlds": n,
+        "seconds": result.config.run.seconds,
+        "controller": result.config.run.controller,
+        "terrain": result.config.run.terrain,
+        "commanded_speed_kmh": result.config.gait.speed_kmh,
+        "compile_s": result.compile_s,
+        "run_s": result.run_s,
+        "wall_s": result.compile_s + result.run_s,
+    }
+
+
+def weight_n() -> float:
+    from bhr6p_jax.robot import constants
+
+    return float(constants.ROBOT_WEIGHT_N)
+
+
+def format_summary(s: dict) -> str:
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    ip = s["impact_peak_n"]
+    rows = [
+        ("controller / terrain", f"{s['controller']} / {s['terrain']}"),
+        ("worlds x seconds", f"{s['worlds']} x {s['seconds']:g} s"),
+        ("commanded speed", f"{s['commanded_speed_kmh']:.2f} km/h"),
+        ("fall rate", f"{s['fall_rate']:.3f} ({s['falls']} of {s['worlds']})"),
+        ("time of fall (median)", f(s["fall_time_s"]["median"], ".2f") + " s" if s["fall_time_s"] else "-"),
+        ("impact peak median / p95 / max", f"{f(ip['median'], '.0f')} / {f(ip['p95'], '.0f')} / {f(ip['max'], '.0f')} N"),
+        ("impact peak p95 (body weights)", f(s["impact_peak_body_weights"]["p95"], ".2f")),
+        ("mean forward speed", f(s["speed_kmh"], ".2f") + " km/h"),
+        ("distance (steady walk)", f(s["distance_m"], ".2f") + " m"),
+        ("ZMP tracking RMS", f(s["zmp_rms_m"] * 1000 if s["zmp_rms_m"] is not None else None, ".1f") + " mm"),
+        ("foot force tracking RMS", f(s["force_rms_n"], ".0f") + " N"),
+        ("diverged worlds", str(s["diverged"])),
+        ("compile / run", f"{s['compile_s']:.1f} s / {s['run_s']:.1f} s"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _atomic_write(path: Path, data: bytes):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
+    import io
+
+    import yaml
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {k: v.tolist() for k, v in result.metrics.items()}
+    _atomic_write(out / "metrics.json", json.dumps(metrics).encode())
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
+    resolved = {
+        "run": dataclasses.asdict(cfg.run),
+        "gait": dataclasses.asdict(cfg.gait),
+        "engine": dataclasses.asdict(cfg.engine),
+        "controller": dict(cfg.controller),
+    }
+    _atomic_write(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False).encode())
+    if result.traces:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **result.traces)
+        _atomic_write(out / "traces.npz", buf.getvalue())
+    stamp = {"kind": "rollout", "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    _atomic_write(out / "result.json", json.dumps(stamp).encode())
