@@ -23,14 +23,8 @@ from bhr6p_jax.planning import (
     zmp_reference_m,
 )
 from bhr6p_jax.planning.footsteps import footprint_x_m, n_steps_for
-from bhr6p_jax.planning.gait import (
-    HIP_BELOW_PELVIS_M,
-    HIP_FORWARD_M,
-    HIP_LATERAL_M,
-    LEG_REACH_M,
-    SHANK_LENGTH_M,
-    THIGH_LENGTH_M,
-)
+from bhr6p_jax.planning.gait import LEG_REACH_M
+from bhr6p_jax.robot.constants import HIP_OFFSET_PELVIS, SHANK_LENGTH_M, THIGH_LENGTH_M
 
 # Float32 JAX against float64 SciPy/NumPy.
 DARE_RTOL = 1e-3           # relative error of the Riccati solution (measured ~1e-4)
@@ -300,9 +294,7 @@ def test_footsteps_and_speed(plans, speed_kmh):
 
 def test_leg_reach_at_full_speed(plans):
     plan = plans[4.09]
-    side = np.array([HIP_LATERAL_M, -HIP_LATERAL_M])
-    hip = plan.pelvis_pos_m[:, None, :] + np.stack(
-        [np.full(2, HIP_FORWARD_M), side, np.full(2, -HIP_BELOW_PELVIS_M)], -1)[None]
+    hip = plan.pelvis_pos_m[:, None, :] + np.asarray(HIP_OFFSET_PELVIS)[None]
     dist = np.linalg.norm(plan.ankle_pos_m - hip, axis=-1)
     cos_inner = (THIGH_LENGTH_M ** 2 + SHANK_LENGTH_M ** 2 - dist ** 2) / (2 * THIGH_LENGTH_M * SHANK_LENGTH_M)
     flexion = np.pi - np.arccos(np.clip(cos_inner, -1, 1))
@@ -321,7 +313,8 @@ def test_plan_shapes_and_traced_speed(plans):
         assert np.all(np.isfinite(getattr(plan, name))), name
     np.testing.assert_allclose(plan.com_pos_m[:, 2], GAIT.com_height_m)
     np.testing.assert_allclose(plan.pelvis_pos_m[:, 2], GAIT.pelvis_height_m)
-    np.testing.assert_allclose(plan.pelvis_pos_m[:, :2], plan.com_pos_m[:, :2])
+    offset = np.array([GAIT.com_ahead_of_pelvis_m, 0.0])
+    np.testing.assert_allclose(plan.pelvis_pos_m[:, :2], plan.com_pos_m[:, :2] - offset, atol=1e-6)
     # Speed is traceable: one vmapped plan per world.
     batched = jax.vmap(lambda s: make_plan(GAIT, DURATION_S, MASS_KG, speed_kmh=s).ankle_pos_m)(
         jnp.array([1.0, 3.0]))

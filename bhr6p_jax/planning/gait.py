@@ -24,18 +24,16 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bhr6p_jax.robot import constants as _rc
+
 LEFT = 0
 RIGHT = 1
 FIRST_SWING_LEG = RIGHT
 
-# Leg geometry used to bound the gait (BHR-6P figures, SPEC section 2).
-HIP_FORWARD_M = 0.032
-HIP_LATERAL_M = 0.075
-HIP_BELOW_PELVIS_M = 0.127
-THIGH_LENGTH_M = 0.330
-SHANK_LENGTH_M = 0.330
-ANKLE_HEIGHT_M = 0.112  # ankle point above the sole; stance ankle z on flat ground
-LEG_REACH_M = THIGH_LENGTH_M + SHANK_LENGTH_M
+# Leg geometry used to bound the gait, read from the robot model.
+HIP_BELOW_PELVIS_M = float(-_rc.HIP_OFFSET_PELVIS[0, 2])
+ANKLE_HEIGHT_M = _rc.ANKLE_TO_SOLE_M  # ankle point above the sole; stance ankle z on flat ground
+LEG_REACH_M = _rc.LEG_LENGTH_M
 
 MAX_SPEED_KMH = 6.0
 MAX_STEP_LENGTH_M = 0.6
@@ -54,6 +52,12 @@ class GaitConfig:
         puts each foot under its hip (hips at +-0.075 m).
       foot_lift_m: peak swing ankle height above its stance height [m].
       com_height_m: constant CoM height z_c of the cart-table model [m].
+        The default is the robot model's whole-body CoM height with the
+        pelvis at ``pelvis_height_m`` and the feet side by side (0.70 m: the
+        knees are bent; with straight legs the CoM is at 0.80 m).
+      com_ahead_of_pelvis_m: whole-body CoM ahead of the pelvis frame in that
+        pose [m]; the pelvis is planned this far behind the CoM so that the
+        robot's real CoM, not its pelvis, follows the preview trajectory.
       pelvis_height_m: pelvis-frame height above flat ground [m].  With the
         hip 0.127 m below (and 0.032 m ahead of) the pelvis and the ankle
         0.112 m above the sole, 0.78 m leaves 0.541 m hip-to-ankle height for
@@ -75,7 +79,8 @@ class GaitConfig:
     single_support_ratio: float = 0.8
     step_width_m: float = 0.15
     foot_lift_m: float = 0.05
-    com_height_m: float = 0.81
+    com_height_m: float = 0.70
+    com_ahead_of_pelvis_m: float = 0.044
     pelvis_height_m: float = 0.78
     control_dt_s: float = 0.004
     preview_s: float = 1.6

@@ -40,7 +40,8 @@ class Plan(NamedTuple):
     com_vel_m_s (T, 3): CoM velocity; z = 0.
     zmp_ref_m (T, 2): ZMP reference.
     zmp_plan_m (T, 2): cart-table ZMP of the planned CoM, c - (z_c / g) c''.
-    pelvis_pos_m (T, 3): pelvis frame; horizontal = CoM, z = pelvis_height_m.
+    pelvis_pos_m (T, 3): pelvis frame; horizontal = CoM minus com_ahead_of_pelvis_m
+      along x, z = pelvis_height_m.
       The pelvis stays upright with zero yaw.
     ankle_pos_m (T, 2, 3): world ankle-point targets; z = ANKLE_HEIGHT_M + H.
       Feet stay flat (yaw, pitch, roll 0).
@@ -116,7 +117,9 @@ def _make_plan(gait: GaitConfig, duration_s: float, mass_kg, speed_m_s) -> Plan:
         com_vel_m_s=jnp.concatenate([vel_xy, zeros], axis=-1),
         zmp_ref_m=zmp_ref[:n_out],
         zmp_plan_m=zmp_plan,
-        pelvis_pos_m=jnp.concatenate([com_xy, gait.pelvis_height_m * ones], axis=-1),
+        pelvis_pos_m=jnp.concatenate(
+            [com_xy - jnp.array([gait.com_ahead_of_pelvis_m, 0.0]), gait.pelvis_height_m * ones], axis=-1
+        ),
         ankle_pos_m=ankle,
         ankle_height_m=height,
         wrench_des=wrench,

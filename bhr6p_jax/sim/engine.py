@@ -40,6 +40,7 @@ class EngineConfig:
 class WorldInit(NamedTuple):
     qpos: jnp.ndarray  # (nq,)
     key: jnp.ndarray  # PRNG key
+    terrain: Any = ()  # per-world terrain description, read by ``mocap_fn``
 
 
 def substeps_for(mj_model: mujoco.MjModel, control_dt_s: float) -> int:
@@ -139,13 +140,15 @@ def make_rollout(
     cfg: EngineConfig,
     model_in_axes: Any = None,
     info_fn: Callable | None = None,
+    mocap_fn: Callable | None = None,
 ):
     """Build ``rollout(mjx_model, plan, params, inits) -> Rollout`` (jitted).
 
     ``params`` and ``inits`` carry a leading world axis; ``mjx_model`` is
     batched along the fields that ``model_in_axes`` marks ``0`` (``None``: one
     model for all worlds).  ``info_fn(params, state, obs)`` may return a dict of
-    controller diagnostics to trace.
+    controller diagnostics to trace.  ``mocap_fn(terrain, time_s) -> (mocap_pos,
+    mocap_quat)`` moves kinematic terrain (a rotating platform) each control step.
     """
     substeps = substeps_for(mj_model, cfg.control_dt_s)
     weight_n = float(rc.ROBOT_WEIGHT_N)
@@ -159,6 +162,9 @@ def make_rollout(
             qpos = qpos.at[leg_adr].add(cfg.joint_noise_rad * jax.random.normal(key_j, (2, 6)))
         d = mjx.make_data(m)
         d = d.replace(qpos=qpos, ctrl=_ctrl(d.ctrl, qpos[jnp.asarray(rc.LEG_QPOS_ADR)]))
+        if mocap_fn is not None:
+            mpos, mquat = mocap_fn(init.terrain, plan.time_s[0])
+            d = d.replace(mocap_pos=mpos, mocap_quat=mquat)
         d = mjx.forward(m, d)
         acc = metrics_lib.init_accum(plan.pelvis_pos_m[0, 0])
         cstate = controller.init(params)
@@ -173,6 +179,9 @@ def make_rollout(
             adjustment, cstate_new = controller.step(params, cstate, obs, dt)
             q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment)
             d_in = d.replace(ctrl=_ctrl(d.ctrl, q_ref))
+            if mocap_fn is not None:
+                mpos, mquat = mocap_fn(init.terrain, plan_t.time_s + dt)
+                d_in = d_in.replace(mocap_pos=mpos, mocap_quat=mquat)
 
             def physics(_, dd):
                 return mjx.step(m, dd)
@@ -212,6 +221,7 @@ def make_rollout(
                     "time_s": plan_t.time_s,
                     "pelvis_pos_m": pelvis_pos,
                     "pelvis_quat": pelvis_quat,
+                    "ankle_pos_m": jnp.stack([d.site_xpos[s] for s in rc.FT_SITE_IDS]),
                     "zmp_m": zmp,
                     "zmp_ref_m": plan_t.zmp_ref_m,
                     "wrench": obs.wrench,
