@@ -81,9 +81,9 @@ def _cmd_rollout(args) -> int:
 
 
 def _cmd_params(args) -> int:
-    from bhr6p_jax.control import params as params_lib
+    from bhr6p_jax.control import registry
 
-    rows = params_lib.describe()
+    rows = registry.describe()
     if args.json:
         print(json.dumps(rows))
         return 0

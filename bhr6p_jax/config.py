@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
+
+import numpy as np
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -41,8 +43,19 @@ class RunSettings:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}")
 
 
+def _yaml11_number(value):
+    """PyYAML (YAML 1.1) reads ``1e-6`` (no dot) as a string; take it as the number it is."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
 def _coerce(value: Any, typ: Any, key: str):
     if typ is float:
+        value = _yaml11_number(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
         value = float(value)
@@ -164,13 +177,25 @@ def check_controller_overrides(ctrl: Mapping[str, Any]) -> dict[str, Any]:
         if name not in BOUNDS:
             raise ConfigError(f"unknown key '{key}' (see `bhr6p params` for the names)")
         lo, hi, _ = BOUNDS[name]
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        if isinstance(value, (list, tuple)):
+            value = [_yaml11_number(v) for v in value]
+        else:
+            value = _yaml11_number(value)
         try:
             arr = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
             raise ConfigError(f"{key}: expected a number or a list of numbers, got {value!r}") from None
+        if arr.shape != lo.shape:
+            raise ConfigError(f"{key}: expected {lo.size} number(s), got {value!r}")
         if not np.all(np.isfinite(arr)):
             raise ConfigError(f"{key}: expected finite numbers, got {value!r}")
         if np.any(arr < lo) or np.any(arr > hi):
-            raise ConfigError(f"{key}: {value!r} is outside its bounds [{lo:g}, {hi:g}]")
+            raise ConfigError(f"{key}: {value!r} is outside its bounds [{_fmt(lo)}, {_fmt(hi)}]")
         out[name] = arr.tolist()
     return out
+
+
+def _fmt(bound) -> str:
+    bound = np.asarray(bound)
+    return f"{float(bound):g}" if bound.ndim == 0 else "(" + ", ".join(f"{v:g}" for v in bound) + ")"

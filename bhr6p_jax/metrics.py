@@ -13,7 +13,9 @@ Definitions (SPEC section 7):
 - speed and distance: pelvis x travelled from ``walk_start_s`` to the end (or
   to the fall), divided by that time.
 - ZMP tracking RMS: measured ZMP (from both feet's force/torque sensors) against
-  the planned reference, while the feet carry at least a tenth of the weight.
+  the planned one placed on the real feet (the desired per-foot wrenches F^d
+  applied at the feet's actual poses), while the feet carry at least a tenth of
+  the weight; a robot that drifts sideways is judged on balance, not heading.
 - foot force tracking RMS: measured Fz against the planned F^d, per foot.
 """
 from __future__ import annotations

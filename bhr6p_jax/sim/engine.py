@@ -102,7 +102,7 @@ def _observe(d: mjx.Data, plan_t, weight_n, noise):
 
 
 def measured_zmp(d: mjx.Data, wrench6):
-    """ZMP of both feet together from the ankle force/torque sensors (world x, y).
+    """ZMP of both feet together from per-foot wrenches (2, 6) in the foot frames (world x, y).
 
     Each foot's wrench is rotated to the world and its centre of pressure taken
     on that foot's sole plane; the ZMP is their Fz-weighted mean.
@@ -139,15 +139,17 @@ def make_rollout(
     controller: Controller,
     cfg: EngineConfig,
     model_in_axes: Any = None,
-    info_fn: Callable | None = None,
+    step_with_info: Callable | None = None,
     mocap_fn: Callable | None = None,
 ):
     """Build ``rollout(mjx_model, plan, params, inits) -> Rollout`` (jitted).
 
     ``params`` and ``inits`` carry a leading world axis; ``mjx_model`` is
     batched along the fields that ``model_in_axes`` marks ``0`` (``None``: one
-    model for all worlds).  ``info_fn(params, state, obs)`` may return a dict of
-    controller diagnostics to trace.  ``mocap_fn(terrain, time_s) -> (mocap_pos,
+    model for all worlds).  ``step_with_info(params, state, obs, dt_s) ->
+    (adjustment, state, info)``, the controller's step plus a dict of
+    diagnostics, replaces ``controller.step`` when traces are on, and ``info`` is
+    traced.  ``mocap_fn(terrain, time_s) -> (mocap_pos,
     mocap_quat)`` moves kinematic terrain (a rotating platform) each control step.
     """
     substeps = substeps_for(mj_model, cfg.control_dt_s)
@@ -176,7 +178,11 @@ def make_rollout(
             if cfg.ft_noise_n > 0.0:
                 noise = cfg.ft_noise_n * jax.random.normal(jax.random.fold_in(key_n, k), (2, 6))
             obs, wrench6 = _observe(d, plan_t, weight_n, noise)
-            adjustment, cstate_new = controller.step(params, cstate, obs, dt)
+            info = {}
+            if cfg.trace_every and step_with_info is not None:
+                adjustment, cstate_new, info = step_with_info(params, cstate, obs, dt)
+            else:
+                adjustment, cstate_new = controller.step(params, cstate, obs, dt)
             q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment)
             d_in = d.replace(ctrl=_ctrl(d.ctrl, q_ref))
             if mocap_fn is not None:
@@ -197,6 +203,13 @@ def make_rollout(
                 qacc_warmstart=keep(d_new.qacc_warmstart, d.qacc_warmstart),
             )
             zmp = measured_zmp(d, wrench6)
+            # The planned ZMP placed on the feet where they really are: a robot
+            # that drifted sideways is judged on balance, not on its heading.
+            des6 = jnp.stack(
+                [jnp.zeros(2), jnp.zeros(2), obs.wrench_des[:, 0], obs.wrench_des[:, 2], obs.wrench_des[:, 1], jnp.zeros(2)],
+                axis=-1,
+            )
+            zmp_des = measured_zmp(d, des6)
             pelvis_pos = d.qpos[rc.ROOT_QPOS_ADR : rc.ROOT_QPOS_ADR + 3]
             pelvis_quat = d.qpos[rc.ROOT_QPOS_ADR + 3 : rc.ROOT_QPOS_ADR + 7]
             ankle_z = jnp.stack([d.site_xpos[s][2] for s in rc.FT_SITE_IDS])
@@ -212,7 +225,7 @@ def make_rollout(
                 fz_n=obs.wrench[:, 0],
                 fz_des_n=obs.wrench_des[:, 0],
                 zmp_m=zmp,
-                zmp_ref_m=plan_t.zmp_ref_m,
+                zmp_ref_m=zmp_des,
                 weight_n=weight_n,
             )
             trace = None
@@ -224,13 +237,13 @@ def make_rollout(
                     "ankle_pos_m": jnp.stack([d.site_xpos[s] for s in rc.FT_SITE_IDS]),
                     "zmp_m": zmp,
                     "zmp_ref_m": plan_t.zmp_ref_m,
+                    "zmp_des_on_feet_m": zmp_des,
                     "wrench": obs.wrench,
                     "wrench_des": obs.wrench_des,
                     "joint_ref_rad": q_ref,
                     "adjustment": adjustment,
                 }
-                if info_fn is not None:
-                    trace.update(info_fn(params, cstate, obs))
+                trace.update(info)
             return (d_next, cstate_new, acc), trace
 
         if cfg.checkpoint_steps:

@@ -48,8 +48,9 @@ def _model():
 def controller_and_params(name: str, overrides: dict[str, Any]):
     """The controller named ``name``, its parameters (with dotted overrides), its info function."""
     from bhr6p_jax.control import params as params_lib
+    from bhr6p_jax.control import registry
 
-    controller, params, info_fn = params_lib.make(name)
+    controller, params, info_fn = registry.make(name)
     if overrides:
         params = params_lib.replace_dotted(params, overrides)
     return controller, params, info_fn
@@ -72,7 +73,7 @@ def prepare(cfg: RunConfig, info: bool = False):
     plan = make_plan(gait, cfg.run.seconds)
     controller, params, info_fn = controller_and_params(cfg.run.controller, cfg.controller)
     ecfg = dataclasses.replace(cfg.engine, control_dt_s=gait.control_dt_s, walk_start_s=walk_start_s(gait))
-    fn = engine.make_rollout(mj_model, controller, ecfg, info_fn=info_fn if (info and ecfg.trace_every) else None)
+    fn = engine.make_rollout(mj_model, controller, ecfg, step_with_info=info_fn if info else None)
     batch = cfg.run.batch
     params_b = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
     inits = world_inits(mj_model, plan, batch, cfg.run.seed)

@@ -1,0 +1,96 @@
+"""Configuration validation: one clear error line naming the key, exit code 2."""
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from bhr6p_jax import config as config_lib
+from bhr6p_jax.planning import GaitConfig
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "bhr6p_jax.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
+
+
+def test_defaults_build():
+    cfg = config_lib.build({})
+    assert cfg.gait == GaitConfig()
+    assert cfg.run.controller == "hierarchical"
+
+
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"gait": {"speed": 3.0}}, "gait.speed"),
+        ({"gaits": {}}, "gaits"),
+        ({"run": {"batch": 0}}, "batch"),
+        ({"run": {"batch": 2.5}}, "run.batch"),
+        ({"gait": {"speed_kmh": "fast"}}, "gait.speed_kmh"),
+        ({"gait": {"speed_kmh": -1.0}}, "speed_kmh"),
+        ({"run": {"controller": "pid"}}, "controller"),
+        ({"controller": {"holding.z.nope": 1.0}}, "controller.holding.z.nope"),
+    ],
+)
+def test_bad_values_name_the_key(data, key):
+    with pytest.raises(config_lib.ConfigError) as err:
+        config_lib.build(data)
+    msg = str(err.value)
+    assert key in msg and "\n" not in msg
+
+
+def test_controller_value_out_of_bounds():
+    from bhr6p_jax.control.params import BOUNDS
+
+    name, (lo, hi, _) = next(iter(BOUNDS.items()))
+    with pytest.raises(config_lib.ConfigError, match=name):
+        config_lib.build({"controller": {name: hi * 10 + 1}})
+
+
+def test_cli_bad_key_exits_2_with_one_line(tmp_path):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(textwrap.dedent("""
+        gait:
+          speed_kmh: 3.0
+          stepp_period_s: 0.4
+    """))
+    res = _cli("rollout", "--config", str(cfg), "--json")
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "gait.stepp_period_s" in lines[0], res.stderr
+    assert res.stdout == ""
+
+
+def test_cli_missing_file_and_bad_flag(tmp_path):
+    res = _cli("rollout", "--config", str(tmp_path / "nope.yaml"))
+    assert res.returncode == 2 and "not found" in res.stderr and "Traceback" not in res.stderr
+    res = _cli("rollout", "--batch", "many")
+    assert res.returncode == 2 and res.stderr.startswith("error:")
+    res = _cli("rollout", "--speed-kmh", "-3")
+    assert res.returncode == 2 and "speed_kmh" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_paper_config_is_valid_and_matches_defaults():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+    cfg = config_lib.build(config_lib.load_yaml(path))
+    assert cfg.gait.speed_kmh == pytest.approx(4.09)
+    assert cfg.run.controller == "hierarchical"
+    import dataclasses
+
+    from bhr6p_jax.control import hierarchy, params
+
+    assert dataclasses.replace(cfg.gait, speed_kmh=3.0) == GaitConfig()
+    defaults = params.flatten_dotted(hierarchy.default_hierarchy_params())
+    assert set(cfg.controller) == set(defaults)
+    for name, value in cfg.controller.items():
+        np.testing.assert_allclose(value, np.asarray(defaults[name]), rtol=1e-5, err_msg=name)
+
+
+def test_yaml_exponent_without_dot_is_a_number():
+    cfg = config_lib.build({"gait": {"preview_r": "1e-6"}, "controller": {"holding.z.k1": "2e6"}})
+    assert cfg.gait.preview_r == pytest.approx(1e-6)
