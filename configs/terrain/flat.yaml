@@ -1,0 +1,2 @@
+# The robot's floor plane, nothing added.
+kind: flat
