@@ -32,6 +32,7 @@ class Result(NamedTuple):
     compile_s: float
     run_s: float
     config: RunConfig
+    terrain: dict  # name -> np.ndarray per world: what each world's terrain was
 
 
 def with_trace_every(cfg: RunConfig, every: int) -> RunConfig:
@@ -39,10 +40,17 @@ def with_trace_every(cfg: RunConfig, every: int) -> RunConfig:
 
 
 @functools.lru_cache(maxsize=None)
-def _model():
-    from bhr6p_jax.robot import constants
+def terrain_model(spec):
+    """Robot plus the terrain structure of ``spec`` (shared by every world of a batch)."""
+    from bhr6p_jax import terrain
 
-    return constants.load_model()
+    return terrain.build_model(spec)
+
+
+def terrain_spec(name_or_path: str):
+    from bhr6p_jax import terrain
+
+    return terrain.load_spec(name_or_path)
 
 
 def controller_and_params(name: str, overrides: dict[str, Any]):
@@ -56,29 +64,47 @@ def controller_and_params(name: str, overrides: dict[str, Any]):
     return controller, params, info_fn
 
 
-def world_inits(mj_model, plan, batch: int, seed: int) -> engine.WorldInit:
+def world_inits(mj_model, plan, batch: int, seed: int, terrain_info=()) -> engine.WorldInit:
     qpos0 = engine.initial_qpos(mj_model, plan)
-    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
-    return engine.WorldInit(qpos=jnp.broadcast_to(qpos0, (batch,) + qpos0.shape), key=keys)
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1), batch)
+    info = jax.tree.map(jnp.asarray, terrain_info)
+    return engine.WorldInit(qpos=jnp.broadcast_to(qpos0, (batch,) + qpos0.shape), key=keys, terrain=info)
 
 
-def prepare(cfg: RunConfig, info: bool = False):
-    """Everything a rollout needs, without running it: (fn, args)."""
+def terrain_key(seed: int):
+    """The key that draws the terrain of every world (kept apart from the worlds' own keys)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 0)
+
+
+def prepare(cfg: RunConfig, info: bool = True):
+    """Everything a rollout needs, without running it: ``(fn, args, terrain_info)``."""
     from mujoco import mjx
 
+    from bhr6p_jax import terrain
     from bhr6p_jax.planning import make_plan
 
-    mj_model = _model()
+    spec = terrain_spec(cfg.run.terrain)
+    mj_model = terrain_model(spec)
     gait = cfg.gait
     plan = make_plan(gait, cfg.run.seconds)
     controller, params, info_fn = controller_and_params(cfg.run.controller, cfg.controller)
     ecfg = dataclasses.replace(cfg.engine, control_dt_s=gait.control_dt_s, walk_start_s=walk_start_s(gait))
-    fn = engine.make_rollout(mj_model, controller, ecfg, step_with_info=info_fn if info else None)
     batch = cfg.run.batch
+    m_batched, in_axes, world_info = terrain.sample_worlds(
+        spec, mj_model, mjx.put_model(mj_model), terrain_key(cfg.run.seed), batch
+    )
+    mocap_fn = functools.partial(terrain.platform_motion, spec) if mj_model.nmocap else None
+    fn = engine.make_rollout(
+        mj_model,
+        controller,
+        ecfg,
+        model_in_axes=in_axes,
+        step_with_info=info_fn if info else None,
+        mocap_fn=mocap_fn,
+    )
     params_b = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
-    inits = world_inits(mj_model, plan, batch, cfg.run.seed)
-    m = mjx.put_model(mj_model)
-    return fn, (m, plan, params_b, inits)
+    inits = world_inits(mj_model, plan, batch, cfg.run.seed, world_info)
+    return fn, (m_batched, plan, params_b, inits), world_info
 
 
 def walk_start_s(gait) -> float:
@@ -88,7 +114,7 @@ def walk_start_s(gait) -> float:
 
 def run(cfg: RunConfig, show_progress: bool = True) -> Result:
     show = show_progress
-    fn, args = prepare(cfg, info=True)
+    fn, args, world_info = prepare(cfg, info=True)
     batch, secs = cfg.run.batch, cfg.run.seconds
     with progress.phase(f"compiling rollout ({batch} worlds x {secs:g} s)", show) as c:
         compiled = fn.lower(*args).compile()
@@ -97,7 +123,8 @@ def run(cfg: RunConfig, show_progress: bool = True) -> Result:
         jax.block_until_ready(out)
     metrics = {k: np.asarray(v) for k, v in out.metrics._asdict().items()}
     traces = {k: np.asarray(v) for k, v in out.traces.items()}
-    return Result(metrics, traces, c["seconds"], r["seconds"], cfg)
+    terrain_info = {k: np.asarray(v) for k, v in world_info.items() if not k.startswith("piece_")}
+    return Result(metrics, traces, c["seconds"], r["seconds"], cfg, terrain_info)
 
 
 def _stats(x: np.ndarray) -> dict:
@@ -174,6 +201,16 @@ def _atomic_write(path: Path, data: bytes):
     os.replace(tmp, path)
 
 
+def _json_ready(v):
+    """Nested lists for JSON, with non-finite numbers (a fall time of inf) as null."""
+    v = np.asarray(v)
+    if v.ndim:
+        return [_json_ready(x) for x in v]
+    if v.dtype.kind == "f":
+        return float(v) if np.isfinite(v) else None
+    return v.item()
+
+
 def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
     import io
 
@@ -181,7 +218,8 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = {k: v.tolist() for k, v in result.metrics.items()}
+    metrics = {k: _json_ready(v) for k, v in result.metrics.items()}
+    metrics.update({f"terrain.{k}": _json_ready(v) for k, v in result.terrain.items()})
     _atomic_write(out / "metrics.json", json.dumps(metrics).encode())
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
     resolved = {

@@ -1,0 +1,101 @@
+"""Closed-loop physics throughput against bare ``mjx.step`` of the same model.
+
+For each batch size: compile time and physics steps per second of (a) the full
+closed loop (planner samples, controller, leg IK, sensors, metrics) and (b) a
+``lax.scan`` of bare ``mjx.step`` over the same number of physics steps, with
+their ratio.  Prints one line per batch and a JSON summary at the end.
+
+    python benchmarks/rollout_throughput.py --batches 64 256 --seconds 2
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+
+import bhr6p_jax  # noqa: F401  (compilation cache, quiet MJX import)
+from bhr6p_jax import config as config_lib
+from bhr6p_jax.sim import engine, runner
+
+
+def bare_step_fn(mj_model, n_steps: int):
+    from mujoco import mjx
+
+    def world(m, qpos):
+        d = mjx.make_data(m).replace(qpos=qpos)
+        d = d.replace(ctrl=d.ctrl.at[jnp.asarray(engine.rc.LEG_ACTUATOR_IDS)].set(qpos[jnp.asarray(engine.rc.LEG_QPOS_ADR)]))
+
+        def body(dd, _):
+            return mjx.step(m, dd), None
+
+        d, _ = jax.lax.scan(body, d, None, length=n_steps)
+        return d.qpos
+
+    return jax.jit(jax.vmap(world, in_axes=(None, 0)))
+
+
+def timed(fn, args, repeats: int):
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return compile_s, best
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batches", type=int, nargs="+", default=[16, 64])
+    ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--controller", default="hierarchical")
+    ap.add_argument("--speed-kmh", type=float, default=4.09)
+    ap.add_argument("--terrains", nargs="+", default=["flat"], help="terrain names or files")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--no-bare", action="store_true", help="skip the bare mjx.step reference")
+    args = ap.parse_args()
+
+    device = jax.devices()[0]
+    print(f"device: {device.platform} {device.device_kind}; jax {jax.__version__}; {platform.machine()}")
+    rows = []
+    for terrain_name, batch in [(t, b) for t in args.terrains for b in args.batches]:
+        cfg = config_lib.build(
+            {},
+            {
+                "run.terrain": terrain_name,
+                "run.batch": batch,
+                "run.seconds": args.seconds,
+                "run.controller": args.controller,
+                "gait.speed_kmh": args.speed_kmh,
+            },
+        )
+        fn, fargs, _ = runner.prepare(cfg)
+        mj_model = runner.terrain_model(runner.terrain_spec(cfg.run.terrain))
+        n_control = int(fargs[1].time_s.shape[0])
+        n_phys = n_control * engine.substeps_for(mj_model, cfg.gait.control_dt_s)
+        c_s, run_s = timed(fn, fargs, args.repeats)
+        loop_sps = batch * n_phys / run_s
+        row = {"terrain": terrain_name, "batch": batch, "physics_steps": n_phys, "closed_loop_compile_s": c_s, "closed_loop_steps_per_s": loop_sps}
+        if not args.no_bare:
+            qpos = fargs[3].qpos
+            bare = bare_step_fn(mj_model, n_phys)
+            bc_s, brun_s = timed(bare, (fargs[0], qpos), args.repeats)
+            row.update(bare_compile_s=bc_s, bare_steps_per_s=batch * n_phys / brun_s)
+            row["ratio"] = loop_sps / row["bare_steps_per_s"]
+        rows.append(row)
+        line = f"{terrain_name:8s} batch {batch:6d}: closed loop {loop_sps:12,.0f} steps/s (compile {c_s:5.1f} s)"
+        if "ratio" in row:
+            line += f" | bare mjx.step {row['bare_steps_per_s']:12,.0f} steps/s (compile {row['bare_compile_s']:5.1f} s) | ratio {row['ratio']:.2f}"
+        print(line, flush=True)
+    print(json.dumps({"device": f"{device.platform} {device.device_kind}", "controller": args.controller, "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
