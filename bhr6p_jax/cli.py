@@ -31,6 +31,17 @@ def _add_rollout(sub):
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
+def _add_reproduce(sub):
+    p = sub.add_parser("reproduce", help="rerun the paper's experiments and print ours next to the paper's")
+    p.add_argument("experiment", choices=("fig9", "fig10", "fig12", "table2", "all"))
+    p.add_argument("--batch", type=int, default=8, help="worlds per controller and experiment")
+    p.add_argument("--seconds", type=float, help="seconds of the table2 walk (default 10)")
+    p.add_argument("--config", type=Path, help="YAML config with the parameters to evaluate")
+    p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="folder for PNGs and results.json")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true")
+
+
 def _add_params(sub):
     p = sub.add_parser("params", help="list the tunable controller parameters with defaults and bounds")
     p.add_argument("--json", action="store_true")
@@ -40,6 +51,7 @@ def build_parser():
     parser = _Parser(prog="bhr6p", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_rollout(sub)
+    _add_reproduce(sub)
     _add_params(sub)
     return parser
 
@@ -80,6 +92,32 @@ def _cmd_rollout(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax import reproduce
+    from bhr6p_jax.report import figures
+    from bhr6p_jax.sim import runner
+
+    data = config_lib.load_yaml(args.config) if args.config else {}
+    overrides = {"run.batch": args.batch}
+    if args.seconds is not None:
+        overrides["run.seconds"] = args.seconds
+    base = config_lib.build(data, overrides)
+    results = reproduce.run(args.experiment, base, base.run.batch, args.out, show_progress=not args.quiet)
+    figures.save_all(results, args.out)
+    table = {
+        name: {k: v[k] for k in ("paper", "ours", "baseline", "unit", "reached", "values")}
+        for name, v in results.items()
+    }
+    runner._atomic_write(args.out / "results.json", json.dumps(table, indent=2, default=float).encode())
+    if args.json:
+        print(json.dumps(table, default=float))
+    else:
+        print(reproduce.format_table(results))
+        print(f"plots and results.json in {args.out}")
+    return 0
+
+
 def _cmd_params(args) -> int:
     from bhr6p_jax.control import registry
 
@@ -95,7 +133,7 @@ def _cmd_params(args) -> int:
     return 0
 
 
-COMMANDS = {"rollout": _cmd_rollout, "params": _cmd_params}
+COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,1 @@
+"""Plots and reports; the only package that imports matplotlib."""

@@ -1,0 +1,235 @@
+"""The paper's four experiments (SPEC section 6), each against the paper's number and the baselines.
+
+* ``fig9``: step response of the passive DSD model against a single spring-damper with the same
+  final value and the same time to half of it (the paper: DSD faster at first, slower later).
+* ``fig10``: swing foot landing on a stair at speed (4.09 km/h; a 3.5-4.5 cm stair whose edge is
+  drawn per world in 0.62-0.78 m, so the third footstep, the first at full length after the
+  ramp-up, lands wholly on it while its toe may meet the edge during the swing): peak vertical foot force with the hierarchical controller
+  against the single spring-damper admittance (the paper: -53.6 %, and the spring-damper robot
+  falls) and pure position control.
+* ``fig12``: standing on a platform that pitches at 5.73 deg/s, toe-up in half the worlds and
+  toe-down in the other half: the tilt at which the robot falls, each direction (the paper
+  survives -12.5 ... +8.3 deg).
+* ``table2``: 4.09 km/h over randomized mixed courses with h = 4 cm, alpha = 5 deg, beta = 2 deg
+  (Table II): the fall rate with a Wilson 95 % interval.
+
+Every experiment is a batched rollout of :mod:`bhr6p_jax.sim.runner`; the numbers reported are the
+true metrics.  Where the paper's figure is not reached the table says so with the measured value.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+from bhr6p_jax import config as config_lib
+from bhr6p_jax.sim import runner
+
+EXPERIMENTS = ("fig9", "fig10", "fig12", "table2")
+PLATFORM_RATE_DEG_S = 5.73
+PLATFORM_DELAY_S = 1.0
+PLATFORM_MAX_DEG = 30.0
+FIG10_TERRAIN = {
+    "kind": "stairs",
+    "height_m": [0.035, 0.045],
+    "start_x_m": [0.62, 0.78],
+    "length_m": 1.5,
+    "steps": 1,
+    "profile": "up_down",
+}
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _cfg(base: config_lib.RunConfig, **run) -> config_lib.RunConfig:
+    return dataclasses.replace(base, run=dataclasses.replace(base.run, **run))
+
+
+def _run(cfg, show_progress):
+    result = runner.run(cfg, show_progress=show_progress)
+    return result, runner.summarize(result)
+
+
+def fig9(base, batch, show_progress, out_dir) -> dict:
+    """Passive DSD (paper values) against a single spring-damper of equal final value and t50."""
+    from bhr6p_jax.control import dsd
+
+    p = dsd.default_holding_params().z
+    k1, d1, k2, d2 = (float(p.k1), float(p.d1), float(p.k2), float(p.d2))
+    final = 1.0 / k1 + 1.0 / k2
+    t = np.concatenate([np.linspace(0.0, 0.05, 501)[1:], np.geomspace(0.05, 1e4, 4000)])
+    # Eq. (1) in closed form (dsd.dsd_step_response), in float64 for the 1e-5 fast part.
+    e_dsd = (1 - np.exp(-k1 * t / d1)) / k1 + (1 - np.exp(-k2 * t / d2)) / k2
+    t50 = float(np.interp(0.5, e_dsd / final, t))
+    k_sd = 1.0 / final
+    d_sd = k_sd * t50 / math.log(2.0)
+    e_sd = (1 - np.exp(-k_sd * t / d_sd)) / k_sd
+
+    def time_to(y, frac):
+        return float(np.interp(frac, y / final, t))
+
+    early_ratio = float(np.interp(0.005, t, e_dsd) / np.interp(0.005, t, e_sd))
+    t90_dsd, t90_sd = time_to(e_dsd, 0.9), time_to(e_sd, 0.9)
+    reached = early_ratio > 1.0 and t90_dsd > t90_sd
+    return {
+        "paper": "DSD faster at first, slower later",
+        "ours": f"x{early_ratio:.1f} deflection at 5 ms; t90 {t90_dsd:.2f} s vs {t90_sd:.2f} s",
+        "baseline": "single spring-damper, same final value and t50",
+        "unit": "",
+        "reached": bool(reached),
+        "values": {"early_ratio_5ms": early_ratio, "t90_dsd_s": t90_dsd, "t90_spring_damper_s": t90_sd,
+                   "t50_s": t50},
+        "curves": {"t_s": t, "dsd_m_per_n": e_dsd, "spring_damper_m_per_n": e_sd},
+    }
+
+
+def fig10(base, batch, show_progress, out_dir) -> dict:
+    terrain = _write_terrain(out_dir, "fig10", FIG10_TERRAIN)
+    common = dict(terrain=terrain, batch=batch, seconds=min(base.run.seconds, 5.0))
+    cfg = dataclasses.replace(_cfg(base, **common), gait=dataclasses.replace(base.gait, speed_kmh=4.09))
+    cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
+    out = {}
+    for name in ("hierarchical", "spring_damper", "position"):
+        res, summ = _run(_cfg(cfg, controller=name), show_progress)
+        out[name] = (res, summ)
+    peak = {k: float(np.median(v[0].metrics["impact_peak_n"])) for k, v in out.items()}
+    falls = {k: float(v[1]["fall_rate"]) for k, v in out.items()}
+    reduction = 100.0 * (1.0 - peak["hierarchical"] / peak["spring_damper"])
+    reached = reduction >= 50.0 and falls["hierarchical"] == 0.0
+    return {
+        "paper": "-53.6 % max contact force; spring-damper falls",
+        "ours": f"{-reduction:+.1f} % (median peak {peak['hierarchical']:.0f} N vs {peak['spring_damper']:.0f} N); "
+        f"falls {falls['hierarchical']:.0%}",
+        "baseline": f"spring-damper falls {falls['spring_damper']:.0%}; position {peak['position']:.0f} N, "
+        f"falls {falls['position']:.0%}",
+        "unit": "% of peak vertical foot force",
+        "reached": bool(reached),
+        "values": {"peak_median_n": peak, "fall_rate": falls, "reduction_pct": reduction},
+        "results": {k: v[0] for k, v in out.items()},
+    }
+
+
+def _write_terrain(out_dir, name: str, spec: dict) -> str:
+    """The experiment's terrain as a file beside its results (so the run can be repeated)."""
+    from pathlib import Path
+
+    import yaml
+
+    path = Path(out_dir) / f"terrain_{name}.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return str(path)
+
+
+def fig12(base, batch, show_progress, out_dir) -> dict:
+    seconds = PLATFORM_DELAY_S + PLATFORM_MAX_DEG / PLATFORM_RATE_DEG_S + 1.0
+    spec = {
+        "kind": "platform",
+        "rate_deg_s": PLATFORM_RATE_DEG_S,
+        "delay_s": PLATFORM_DELAY_S,
+        "segment_s": seconds,
+        "directions": [1],
+        "max_angle_deg": PLATFORM_MAX_DEG,
+        "pivot_x_m": 0.0,
+        "axis": "y",
+        "mirror": "alternate",
+    }
+    gait = dataclasses.replace(base.gait, speed_kmh=0.0, stand_s=min(60.0, seconds + base.gait.preview_s + 1.0))
+    cfg = dataclasses.replace(
+        _cfg(base, terrain=_write_terrain(out_dir, "fig12", spec), batch=max(2, batch - batch % 2), seconds=seconds),
+        gait=gait,
+    )
+    cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
+    out = {}
+    for name in ("hierarchical", "position"):
+        res, summ = _run(_cfg(cfg, controller=name), show_progress)
+        out[name] = res
+
+    def survived(res):
+        sign = res.terrain["sign"]
+        fall_t = res.metrics["fall_time_s"]
+        angle = np.where(np.isfinite(fall_t), (np.minimum(fall_t, seconds) - PLATFORM_DELAY_S) * PLATFORM_RATE_DEG_S,
+                         np.minimum(seconds - PLATFORM_DELAY_S, PLATFORM_MAX_DEG / PLATFORM_RATE_DEG_S)
+                         * PLATFORM_RATE_DEG_S)
+        angle = np.clip(angle, 0.0, PLATFORM_MAX_DEG)
+        up = float(np.min(angle[sign > 0])) if np.any(sign > 0) else float("nan")
+        down = float(np.min(angle[sign < 0])) if np.any(sign < 0) else float("nan")
+        return up, down
+
+    up, down = survived(out["hierarchical"])
+    up_p, down_p = survived(out["position"])
+    lo, hi = sorted([up, down])
+    reached = lo >= 8.3 and hi >= 12.5
+    return {
+        "paper": "-12.5 ... +8.3 deg",
+        "ours": f"toe-down -{down:.1f} ... toe-up +{up:.1f} deg",
+        "baseline": f"position: -{down_p:.1f} ... +{up_p:.1f} deg",
+        "unit": "deg of platform tilt survived (worst world)",
+        "reached": bool(reached),
+        "values": {"toe_up_deg": up, "toe_down_deg": down, "position_toe_up_deg": up_p,
+                   "position_toe_down_deg": down_p},
+        "results": out,
+    }
+
+
+def table2(base, batch, show_progress, out_dir) -> dict:
+    cfg = dataclasses.replace(
+        _cfg(base, terrain="mixed", batch=batch, seconds=base.run.seconds),
+        gait=dataclasses.replace(base.gait, speed_kmh=4.09),
+    )
+    cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
+    out = {}
+    for name in ("hierarchical", "position"):
+        out[name] = _run(_cfg(cfg, controller=name), show_progress)
+    res, summ = out["hierarchical"]
+    n = summ["worlds"]
+    k = summ["falls"]
+    lo, hi = wilson_interval(k, n)
+    pos = out["position"][1]
+    return {
+        "paper": "no fall at 4.09 km/h (h 4 cm, alpha 5 deg, beta 2 deg)",
+        "ours": f"fall rate {k}/{n} = {k / n:.1%} (95 % CI {lo:.1%}-{hi:.1%}), "
+        f"{summ['speed_kmh'] or 0:.2f} km/h, ZMP RMS {1000 * (summ['zmp_rms_m'] or 0):.0f} mm",
+        "baseline": f"position: fall rate {pos['falls']}/{pos['worlds']}",
+        "unit": "fall rate over randomized courses",
+        "reached": bool(k / n <= 0.01) if n else False,
+        "values": {"fall_rate": k / n if n else None, "ci95": [lo, hi], "worlds": n,
+                   "speed_kmh": summ["speed_kmh"], "zmp_rms_m": summ["zmp_rms_m"],
+                   "force_rms_n": summ["force_rms_n"], "position_fall_rate": pos["fall_rate"]},
+        "results": {k: v[0] for k, v in out.items()},
+    }
+
+
+RUNNERS: dict[str, Callable[..., dict]] = {"fig9": fig9, "fig10": fig10, "fig12": fig12, "table2": table2}
+
+
+def run(which: str, base: config_lib.RunConfig, batch: int, out_dir, show_progress: bool = True) -> dict[str, dict]:
+    names = EXPERIMENTS if which == "all" else (which,)
+    return {name: RUNNERS[name](base, batch, show_progress, out_dir) for name in names}
+
+
+def table_rows(results: dict[str, dict]) -> list[dict[str, Any]]:
+    return [
+        {"experiment": k, "paper": v["paper"], "ours": v["ours"], "baseline": v["baseline"], "unit": v["unit"],
+         "reached": v["reached"]}
+        for k, v in results.items()
+    ]
+
+
+def format_table(results: dict[str, dict]) -> str:
+    rows = table_rows(results)
+    cols = ("experiment", "paper", "ours", "baseline", "reached")
+    widths = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
+    line = lambda r: "  ".join(str(r[c]).ljust(widths[c]) for c in cols)
+    return "\n".join([line({c: c for c in cols}), line({c: "-" * widths[c] for c in cols})] + [line(r) for r in rows])
