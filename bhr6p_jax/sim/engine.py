@@ -32,7 +32,7 @@ class EngineConfig:
     walk_start_s: float = 0.6  # metrics of speed start here (after the stand)
     trace_every: int = 0  # control steps per trace sample; 0 = no traces
     fall: metrics_lib.FallCriteria = field(default_factory=metrics_lib.FallCriteria)
-    joint_noise_rad: float = 0.0  # std of the initial joint perturbation per world
+    joint_noise_rad: float = 0.01  # std of the initial joint perturbation per world (worlds differ)
     ft_noise_n: float = 0.0  # std of force/torque sensor noise per world and step
     checkpoint_steps: bool = False  # jax.checkpoint each control step (for reverse mode)
 
