@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -47,12 +48,26 @@ def _add_params(sub):
     p.add_argument("--json", action="store_true")
 
 
+def _add_sweep(sub):
+    p = sub.add_parser("sweep", help="evaluate many controller parameter sets on the same terrain worlds")
+    p.add_argument("file", type=Path, help="sweep YAML (parameters, method, candidates, worlds, ...)")
+    p.add_argument("--out", type=Path, help="results folder (overrides the file's out)")
+    p.add_argument("--resume", action="store_true", help="skip the candidates already in OUT/results.csv")
+    p.add_argument("--overwrite", action="store_true", help="start over in an OUT that holds results")
+    p.add_argument("--dry-run", action="store_true", help="print the sweep's shape and exit, without compiling")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    # Seconds to wait after each chunk: lets tests interrupt a sweep between chunks.
+    p.add_argument("--chunk-delay-s", type=float, default=0.0, help=argparse.SUPPRESS)
+
+
 def build_parser():
     parser = _Parser(prog="bhr6p", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_rollout(sub)
     _add_reproduce(sub)
     _add_params(sub)
+    _add_sweep(sub)
     return parser
 
 
@@ -133,7 +148,48 @@ def _cmd_params(args) -> int:
     return 0
 
 
-COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params}
+def _json_float(v):
+    return v if not isinstance(v, float) or math.isfinite(v) else None
+
+
+def _cmd_sweep(args) -> int:
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax import tune
+
+    if args.resume and args.overwrite:
+        raise config_lib.ConfigError("--resume and --overwrite exclude each other")
+    if args.chunk_delay_s < 0.0:
+        raise config_lib.ConfigError("--chunk-delay-s: expected a number >= 0")
+    sweep = tune.load(args.file, out=args.out)
+    if args.dry_run:
+        d = tune.describe(sweep)
+        print(json.dumps(d) if args.json else tune.format_description(d))
+        return 0
+    result = tune.run(sweep, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet,
+                      chunk_delay_s=args.chunk_delay_s)
+    if args.json:
+        best = result.best and {
+            "candidate": result.best["candidate"],
+            "parameters": result.best["parameters"],
+            "metrics": {k: _json_float(v) for k, v in result.best["metrics"].items()},
+            "config": str(result.best_config),
+        }
+        print(json.dumps({
+            "candidates": result.candidates,
+            "completed": result.completed,
+            "table": str(result.table),
+            "best": best,
+            "wall_s": result.wall_s,
+            "compile_s": result.compile_s,
+        }))
+    else:
+        print(tune.format_top(result))
+        if result.best_config is not None:
+            print(f"best: {result.best_config} (bhr6p rollout --config {result.best_config})")
+    return 0
+
+
+COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params, "sweep": _cmd_sweep}
 
 
 def main(argv=None) -> int:
@@ -142,12 +198,17 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except config_lib.ConfigError as err:
+    except (config_lib.ConfigError, FileNotFoundError, PermissionError) as err:
         sys.stderr.write(f"error: {err}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return 130
+    except Exception as err:  # a bug: one line, the traceback on request
+        if os.environ.get("BHR6P_DEBUG"):
+            raise
+        sys.stderr.write(f"error: unexpected {type(err).__name__}: {err} (set BHR6P_DEBUG=1 for the traceback)\n")
+        return 1
 
 
 if __name__ == "__main__":

@@ -53,7 +53,11 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def _cfg(base: config_lib.RunConfig, **run) -> config_lib.RunConfig:
-    return dataclasses.replace(base, run=dataclasses.replace(base.run, **run))
+    cfg = dataclasses.replace(base, run=dataclasses.replace(base.run, **run))
+    if cfg.run.controller != "hierarchical":
+        # Baselines run with their own parameters; a config tunes the hierarchy.
+        cfg = dataclasses.replace(cfg, controller={})
+    return cfg
 
 
 def _run(cfg, show_progress):

@@ -58,8 +58,15 @@ def controller_and_params(name: str, overrides: dict[str, Any]):
     from bhr6p_jax.control import params as params_lib
     from bhr6p_jax.control import registry
 
+    from bhr6p_jax.config import ConfigError
+
     controller, params, info_fn = registry.make(name)
     if overrides:
+        if name != "hierarchical":
+            raise ConfigError(
+                f"controller parameters ({next(iter(overrides))}, ...) belong to the hierarchical "
+                f"controller, not to '{name}'"
+            )
         params = params_lib.replace_dotted(params, overrides)
     return controller, params, info_fn
 
