@@ -22,7 +22,7 @@ from bhr6p_jax import config as config_lib
 from bhr6p_jax.sim import engine, runner
 
 
-def bare_step_fn(mj_model, n_steps: int):
+def bare_step_fn(mj_model, n_steps: int, model_in_axes=None):
     from mujoco import mjx
 
     def world(m, qpos):
@@ -35,7 +35,7 @@ def bare_step_fn(mj_model, n_steps: int):
         d, _ = jax.lax.scan(body, d, None, length=n_steps)
         return d.qpos
 
-    return jax.jit(jax.vmap(world, in_axes=(None, 0)))
+    return jax.jit(jax.vmap(world, in_axes=(model_in_axes, 0)))
 
 
 def timed(fn, args, repeats: int):
@@ -77,6 +77,7 @@ def main():
             },
         )
         fn, fargs, _ = runner.prepare(cfg)
+        spec = runner.terrain_spec(cfg.run.terrain)
         mj_model = runner.terrain_model(runner.terrain_spec(cfg.run.terrain))
         n_control = int(fargs[1].time_s.shape[0])
         n_phys = n_control * engine.substeps_for(mj_model, cfg.gait.control_dt_s)
@@ -85,7 +86,12 @@ def main():
         row = {"terrain": terrain_name, "batch": batch, "physics_steps": n_phys, "closed_loop_compile_s": c_s, "closed_loop_steps_per_s": loop_sps}
         if not args.no_bare:
             qpos = fargs[3].qpos
-            bare = bare_step_fn(mj_model, n_phys)
+            from mujoco import mjx
+
+            from bhr6p_jax import terrain
+
+            _, in_axes, _ = terrain.sample_worlds(spec, mj_model, mjx.put_model(mj_model), runner.terrain_key(0), 1)
+            bare = bare_step_fn(mj_model, n_phys, in_axes)
             bc_s, brun_s = timed(bare, (fargs[0], qpos), args.repeats)
             row.update(bare_compile_s=bc_s, bare_steps_per_s=batch * n_phys / brun_s)
             row["ratio"] = loop_sps / row["bare_steps_per_s"]

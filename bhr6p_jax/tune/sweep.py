@@ -85,9 +85,9 @@ SORTED_PREFIX = "fuzzy."  # leaves whose elements are ordered breakpoints
 RESULTS_CSV = "results.csv"
 TOP_N = 5
 Z_95 = 1.96
-# Per world and chunk, the rollout's live buffers are a few copies of the MJX state; a rough
-# factor over one ``mjx.Data``, checked against XLA's memory analysis on CPU.
-STATE_COPIES = 8
+# Live buffers per world, in copies of one ``mjx.Data``: XLA's memory analysis of a compiled
+# flat-ground rollout on CPU gives about 2; the margin is for other backends' temporaries.
+STATE_COPIES = 4
 
 MEAN_METRICS = ("impact_peak_n", "speed_kmh", "zmp_rms_m", "force_rms_n")
 METRIC_COLUMNS = (
@@ -266,7 +266,7 @@ def _parse_axes(spec, leaves: Mapping[str, np.ndarray], method: str, controller:
     if not isinstance(spec, Mapping) or not spec:
         raise ConfigError("parameters: expected a mapping of dotted parameter names to ranges or value lists")
     axes: list[Axis] = []
-    taken: dict[tuple[str, int | None], str] = {}
+    taken: dict[str, dict[int | None, str]] = {}  # leaf -> element -> the entry that sweeps it
     for name, item in spec.items():
         key = f"parameters.{name}"
         m = _NAME.match(str(name))
@@ -281,13 +281,11 @@ def _parse_axes(spec, leaves: Mapping[str, np.ndarray], method: str, controller:
         if index is not None and (default.ndim == 0 or index >= size):
             raise ConfigError(f"{key}: index out of range ({leaf} has {'no elements' if default.ndim == 0 else size})")
         elements = [index] if index is not None else (list(range(size)) if default.ndim else [None])
-        for e in elements:
-            other = taken.get((leaf, e)) or (taken.get((leaf, None)) if e is not None else None)
-            if other is None and e is None:
-                other = next((v for (lf, _), v in taken.items() if lf == leaf), None)
-            if other is not None:
-                raise ConfigError(f"{key}: overlaps parameters.{other}")
-            taken[(leaf, e)] = str(name)
+        used = taken.setdefault(leaf, {})
+        clash = next((used[e] for e in elements if e in used), None)
+        if clash is not None:
+            raise ConfigError(f"{key}: overlaps parameters.{clash}")
+        used.update({e: str(name) for e in elements})
         lo_all, hi_all, scale_default = BOUNDS[leaf]
         lo_all = np.broadcast_to(np.asarray(lo_all, np.float64), default.shape)
         hi_all = np.broadcast_to(np.asarray(hi_all, np.float64), default.shape)
