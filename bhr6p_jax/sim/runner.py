@@ -120,12 +120,11 @@ def walk_start_s(gait) -> float:
 
 
 def run(cfg: RunConfig, show_progress: bool = True) -> Result:
-    show = show_progress
     fn, args, world_info = prepare(cfg, info=True)
     batch, secs = cfg.run.batch, cfg.run.seconds
-    with progress.phase(f"compiling rollout ({batch} worlds x {secs:g} s)", show) as c:
+    with progress.phase(f"compiling rollout ({batch} worlds x {secs:g} s)", show_progress) as c:
         compiled = fn.lower(*args).compile()
-    with progress.phase("simulating", show) as r:
+    with progress.phase("simulating", show_progress) as r:
         out = compiled(*args)
         jax.block_until_ready(out)
     metrics = {k: np.asarray(v) for k, v in out.metrics._asdict().items()}
