@@ -37,6 +37,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from bhr6p_jax.control._filters import companion_zoh
 from bhr6p_jax.control.base import ADJUSTMENT_SHAPE, N_LEGS, Controller, Obs
 from bhr6p_jax.robot import constants, kinematics
 
@@ -223,54 +224,11 @@ def vsa_state_space(params: VsaParams):
 
 
 # |disc| dt^2 below this: Taylor series of cosh/sinhc (4-5 terms, error < 2e-7).
-_SERIES_LIMIT = 0.5
-
-
-def _exp_companion(a0, a1, t):
-    """``exp(A t) = f0 I + f1 A`` for ``A = [[0, 1], [-a0, -a1]]`` (a0 > 0, a1 >= 0).
-
-    Closed form from the eigenvalues ``sigma +- mu``, ``sigma = -a1/2``,
-    ``mu^2 = disc = sigma^2 - a0``: ``exp(A t) = e^(sigma t) [cosh(mu t) I +
-    sinh(mu t)/mu (A - sigma I)]``, evaluated without overflow or
-    cancellation in each regime (real, near-repeated, complex roots); the
-    branches are selected with ``where`` on safe inputs, so values and
-    gradients stay finite.
-    """
-    sigma = -0.5 * a1
-    disc = sigma * sigma - a0
-    x = disc * t * t
-    small = jnp.abs(x) < _SERIES_LIMIT
-    real = x >= _SERIES_LIMIT
-    decay = jnp.exp(sigma * t)
-    safe_disc = 1.0 / (t * t)
-
-    # Near-repeated roots: e^(sigma t) (cosh, t sinhc) by their series in x = (mu t)^2.
-    xs = jnp.where(small, x, 0.0)
-    cosh_s = 1.0 + xs * (1 / 2 + xs * (1 / 24 + xs * (1 / 720 + xs / 40320)))
-    sinhc_s = 1.0 + xs * (1 / 6 + xs * (1 / 120 + xs / 5040))
-    c_small, f1_small = decay * cosh_s, decay * t * sinhc_s
-
-    # Distinct real roots: the stiff one without cancellation, the slow one from the product a0.
-    mu = jnp.sqrt(jnp.where(real, disc, safe_disc))
-    lam_fast = sigma - mu
-    lam_slow = a0 / lam_fast
-    e_slow, e_fast = jnp.exp(lam_slow * t), jnp.exp(lam_fast * t)
-    c_real, f1_real = 0.5 * (e_slow + e_fast), (e_slow - e_fast) / (2.0 * mu)
-
-    # Complex roots sigma +- i omega_d.
-    omega_d = jnp.sqrt(jnp.where(small | real, safe_disc, -disc))
-    c_cplx = decay * jnp.cos(omega_d * t)
-    f1_cplx = decay * jnp.sin(omega_d * t) / omega_d
-
-    c = jnp.where(small, c_small, jnp.where(real, c_real, c_cplx))
-    f1 = jnp.where(small, f1_small, jnp.where(real, f1_real, f1_cplx))
-    return c - sigma * f1, f1
-
-
 def vsa_discretize(params: VsaParams, dt_s):
     """Exact zero-order-hold ``(A_d (2, 2), B_d (2,), C (2,))`` of Eq. 12.
 
-    ``A_d = exp(A dt)`` in closed form (:func:`_exp_companion`), and
+    ``A_d = exp(A dt)`` in closed form (:func:`~bhr6p_jax.control._filters.companion_zoh`,
+    the same exact update the admittance and balance filters use), and
     ``B_d = (A_d - I) A^-1 B = [1 - A_d[0, 0], -A_d[1, 0]]`` because
     ``A^-1 B = [-1, 0]'``: the DC gain ``C (I - A_d)^-1 B_d = kp1/kp2`` holds
     by construction.  A 2x2 closed form rather than a block matrix
@@ -283,10 +241,9 @@ def vsa_discretize(params: VsaParams, dt_s):
     """
     kp1, kd1, kp2, kd2, m2 = _coefficients(params)
     a0, a1 = kp2 / m2, kd2 / m2
-    t = jnp.asarray(dt_s, a0.dtype)
-    f0, f1 = _exp_companion(a0, a1, t)
-    ad = jnp.stack([jnp.stack([f0, f1]), jnp.stack([-a0 * f1, f0 - a1 * f1])])
-    bd = jnp.stack([1.0 - f0, a0 * f1])
+    phi, gamma = companion_zoh(a0[None], a1[None], jnp.asarray(dt_s, a0.dtype))
+    ad = phi[0]
+    bd = a0 * gamma[0]  # the filter state is normalized to unit DC gain
     c = jnp.stack([kp1 / kp2, kd1 / kp2])
     return ad, bd, c
 
