@@ -111,8 +111,8 @@ def _cmd_rollout(args) -> int:
 def _cmd_reproduce(args) -> int:
     from bhr6p_jax import config as config_lib
     from bhr6p_jax import reproduce
+    from bhr6p_jax._io import atomic_write
     from bhr6p_jax.report import figures
-    from bhr6p_jax.sim import runner
 
     data = config_lib.load_yaml(args.config) if args.config else {}
     overrides = {"run.batch": args.batch}
@@ -125,7 +125,7 @@ def _cmd_reproduce(args) -> int:
         name: {k: v[k] for k in ("paper", "ours", "baseline", "unit", "reached", "values")}
         for name, v in results.items()
     }
-    runner._atomic_write(args.out / "results.json", json.dumps(table, indent=2, default=float).encode())
+    atomic_write(args.out / "results.json", json.dumps(table, indent=2, default=float).encode())
     if args.json:
         print(json.dumps(table, default=float))
     else:

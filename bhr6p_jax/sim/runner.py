@@ -9,8 +9,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -20,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bhr6p_jax import progress
+from bhr6p_jax._io import atomic_write
 from bhr6p_jax.config import RunConfig
 from bhr6p_jax.sim import engine
 
@@ -199,14 +198,6 @@ def format_summary(s: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _atomic_write(path: Path, data: bytes):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 def _json_ready(v):
     """Nested lists for JSON, with non-finite numbers (a fall time of inf) as null."""
     v = np.asarray(v)
@@ -226,18 +217,18 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
     out.mkdir(parents=True, exist_ok=True)
     metrics = {k: _json_ready(v) for k, v in result.metrics.items()}
     metrics.update({f"terrain.{k}": _json_ready(v) for k, v in result.terrain.items()})
-    _atomic_write(out / "metrics.json", json.dumps(metrics).encode())
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
+    atomic_write(out / "metrics.json", json.dumps(metrics).encode())
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
     resolved = {
         "run": dataclasses.asdict(cfg.run),
         "gait": dataclasses.asdict(cfg.gait),
         "engine": dataclasses.asdict(cfg.engine),
         "controller": dict(cfg.controller),
     }
-    _atomic_write(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False).encode())
+    atomic_write(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False).encode())
     if result.traces:
         buf = io.BytesIO()
         np.savez_compressed(buf, **result.traces)
-        _atomic_write(out / "traces.npz", buf.getvalue())
+        atomic_write(out / "traces.npz", buf.getvalue())
     stamp = {"kind": "rollout", "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    _atomic_write(out / "result.json", json.dumps(stamp).encode())
+    atomic_write(out / "result.json", json.dumps(stamp).encode())

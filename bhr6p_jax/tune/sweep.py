@@ -60,10 +60,8 @@ import difflib
 import itertools
 import json
 import math
-import os
 import re
 import sys
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -72,6 +70,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from bhr6p_jax._io import atomic_write
 from bhr6p_jax.config import ConfigError
 
 METHODS = ("grid", "random", "sobol", "lhs")
@@ -570,35 +569,13 @@ def rank(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 # -- results files ---------------------------------------------------------------------------
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _atomic_write(path: Path, data: bytes):
-    """Write to a temporary file beside ``path``, fsync, rename: a kill leaves the old or the new file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def header(sweep: Sweep) -> list[str]:
     return ["candidate", *sweep.columns, *METRIC_COLUMNS]
 
 
 def _write_table(path: Path, head: list[str], lines: Mapping[int, str]):
     text = ",".join(head) + "\n" + "".join(lines[k] + "\n" for k in sorted(lines))
-    _atomic_write(path, text.encode())
+    atomic_write(path, text.encode())
 
 
 def _parse_row(head: list[str], line: str) -> dict[str, Any]:
@@ -850,8 +827,8 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(f".{RESULTS_CSV}.*"):
         stale.unlink()
-    _atomic_write(out / "sweep.yaml", yaml.safe_dump(sweep.resolved(), sort_keys=False).encode())
-    _atomic_write(out / "versions.json", json.dumps(versions(), indent=2).encode())
+    atomic_write(out / "sweep.yaml", yaml.safe_dump(sweep.resolved(), sort_keys=False).encode())
+    atomic_write(out / "versions.json", json.dumps(versions(), indent=2).encode())
     head = header(sweep)
     table = out / RESULTS_CSV
     _write_table(table, head, lines)
@@ -916,7 +893,7 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
         note = (f"# Best of {len(rows)} candidates of this sweep: candidate {cid}, score {top['score']:.4g}; "
                 f"`bhr6p rollout --config best.yaml` replays it on the sweep's worlds.\n")
         text = note + yaml.safe_dump(best_config(sweep, cands[cid]), sort_keys=False)
-        _atomic_write(best_path, text.encode())
+        atomic_write(best_path, text.encode())
     return SweepResult(
         candidates=sweep.candidates,
         completed=len(rows),
