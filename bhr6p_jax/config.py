@@ -157,6 +157,9 @@ def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -
         merged[section][name] = value
     run = from_mapping(RunSettings, merged["run"], "run")
     gait = from_mapping(GaitConfig, merged["gait"], "gait")
+    for derived, source in (("control_dt_s", "gait.control_dt_s"), ("walk_start_s", "gait.stand_s and gait.ramp_steps")):
+        if derived in merged["engine"]:
+            raise ConfigError(f"engine.{derived} is not set directly: it follows {source}")
     engine = from_mapping(EngineConfig, merged["engine"], "engine")
     ctrl = merged["controller"]
     if not isinstance(ctrl, Mapping):

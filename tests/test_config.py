@@ -33,6 +33,7 @@ def test_defaults_build():
         ({"gait": {"speed_kmh": -1.0}}, "speed_kmh"),
         ({"run": {"controller": "pid"}}, "controller"),
         ({"controller": {"holding.z.nope": 1.0}}, "controller.holding.z.nope"),
+        ({"engine": {"control_dt_s": 0.002}}, "engine.control_dt_s"),
     ],
 )
 def test_bad_values_name_the_key(data, key):

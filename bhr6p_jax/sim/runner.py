@@ -222,7 +222,7 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
     resolved = {
         "run": dataclasses.asdict(cfg.run),
         "gait": dataclasses.asdict(cfg.gait),
-        "engine": dataclasses.asdict(cfg.engine),
+        "engine": {k: v for k, v in dataclasses.asdict(cfg.engine).items() if k not in ("control_dt_s", "walk_start_s")},
         "controller": dict(cfg.controller),
     }
     atomic_write(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False).encode())
