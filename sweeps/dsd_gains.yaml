@@ -1,7 +1,8 @@
 # The DSD springs and dampers of Holding (swing leg, vertical) and Compliance (support leg,
 # vertical, pitch, roll) over a stair of 2-5 cm at a random distance, at 4.09 km/h: the impact
-# at touchdown against the fall rate.  Sized for a GPU (4096 rollouts of 6 s in chunks of 512);
-# on two CPU cores set chunk_worlds: 16 and expect hours.
+# at touchdown against the fall rate.  Sized for a GPU: 256 candidates x 64 worlds = 16384
+# rollouts of 10 s, in two chunks of 8192 worlds; on two CPU cores set chunk_worlds: 16 and
+# expect a day.
 parameters:
   holding.z.k1: {}
   holding.z.d1: {}
@@ -13,8 +14,8 @@ parameters:
   compliance.roll.k1: {}
 method: sobol
 candidates: 256
-worlds: 16
-seconds: 6.0
+worlds: 64
+seconds: 10.0
 seed: 0
 terrain: stairs_random
 speed_kmh: 4.09
@@ -23,5 +24,5 @@ objective:
   impact_p95_weight: 1.0
   fall_rate_weight: 10.0
   max_fall_rate: 0.1
-chunk_worlds: 512
+chunk_worlds: 8192
 out: results/sweep/dsd_gains
