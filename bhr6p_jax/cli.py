@@ -62,6 +62,16 @@ def _add_sweep(sub):
     p.add_argument("--chunk-delay-s", type=float, default=0.0, help=argparse.SUPPRESS)
 
 
+def _add_tune(sub):
+    p = sub.add_parser("tune", help="tune controller parameters by gradient descent through the simulation")
+    p.add_argument("file", type=Path, help="tuning YAML (parameters, train, heldout, gradient, optimizer, loss, ...)")
+    p.add_argument("--out", type=Path, help="results folder (overrides the file's out)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.json")
+    p.add_argument("--overwrite", action="store_true", help="start over in an OUT that holds a run")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
 def build_parser():
     parser = _Parser(prog="bhr6p", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -69,6 +79,7 @@ def build_parser():
     _add_reproduce(sub)
     _add_params(sub)
     _add_sweep(sub)
+    _add_tune(sub)
     return parser
 
 
@@ -190,7 +201,23 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params, "sweep": _cmd_sweep}
+def _cmd_tune(args) -> int:
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax.tune import gradient
+
+    if args.resume and args.overwrite:
+        raise config_lib.ConfigError("--resume and --overwrite exclude each other")
+    tune = gradient.load(args.file, out=args.out)
+    result = gradient.run(tune, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet)
+    if args.json:
+        print(json.dumps(gradient.summary(result)))
+    else:
+        print(gradient.format_summary(result))
+    return 0
+
+
+COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params, "sweep": _cmd_sweep,
+            "tune": _cmd_tune}
 
 
 def main(argv=None) -> int:

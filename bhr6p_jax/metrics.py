@@ -17,12 +17,22 @@ Definitions (SPEC section 7):
   applied at the feet's actual poses), while the feet carry at least a tenth of
   the weight; a robot that drifts sideways is judged on balance, not heading.
 - foot force tracking RMS: measured Fz against the planned F^d, per foot.
+
+Smooth surrogates for gradient tuning (:class:`SurrogateConfig`), never reported as
+results: the soft maximum of Fz over time and feet, ``T log sum exp(Fz / T)`` (an upper
+bound of the peak within ``T log(steps)``); a soft fall margin, the mean over steps of
+``s softplus((h_safe - h) / s)`` for the pelvis height and likewise for the trunk tilt, with
+``h_safe`` a margin above the fall threshold, so a robot sinking towards a fall pays before
+it falls and keeps paying after; a ZMP margin, the same softplus of how far each loaded
+foot's centre of pressure is inside its sole rectangle, short of ``zmp_margin_m``, weighted
+by the foot's share of the weight.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 
@@ -30,6 +40,21 @@ import jax.numpy as jnp
 class FallCriteria:
     fall_height_m: float = 0.45  # pelvis above the mean ankle point
     fall_tilt_rad: float = 0.6  # trunk tilt from vertical (about 34 deg)
+
+
+@dataclass(frozen=True)
+class SurrogateConfig:
+    """Shapes of the smooth surrogates (static)."""
+
+    impact_temperature_n: float = 20.0  # T of the soft maximum of Fz
+    fall_height_margin_m: float = 0.15  # h_safe = fall_height_m + this
+    fall_tilt_margin_rad: float = 0.3  # tilt_safe = fall_tilt_rad - this
+    zmp_margin_m: float = 0.02  # centre of pressure wanted at least this far inside the sole
+    softness_m: float = 0.01  # s of the softplus for heights and distances
+    softness_rad: float = 0.05  # s of the softplus for the tilt
+
+
+_LSE_EMPTY = -1e30  # log sum exp of nothing (finite, so gradients stay finite)
 
 
 class Accum(NamedTuple):
@@ -44,6 +69,10 @@ class Accum(NamedTuple):
     x_walk_start_m: jnp.ndarray
     x_last_m: jnp.ndarray
     t_last_s: jnp.ndarray
+    soft_peak_lse: jnp.ndarray  # log sum exp of Fz / T
+    fall_pen_sum_m: jnp.ndarray
+    zmp_pen_sum_m: jnp.ndarray
+    steps: jnp.ndarray
 
 
 class Metrics(NamedTuple):
@@ -56,6 +85,9 @@ class Metrics(NamedTuple):
     distance_m: jnp.ndarray
     zmp_rms_m: jnp.ndarray
     force_rms_n: jnp.ndarray
+    soft_impact_peak_n: jnp.ndarray  # surrogate: soft maximum of Fz (>= impact_peak_n)
+    fall_margin_loss_m: jnp.ndarray  # surrogate: mean soft shortfall of height and tilt margins
+    zmp_margin_loss_m: jnp.ndarray  # surrogate: mean soft shortfall of the centre of pressure margin
 
 
 def init_accum(x0_m) -> Accum:
@@ -72,14 +104,44 @@ def init_accum(x0_m) -> Accum:
         x_walk_start_m=jnp.asarray(x0_m, jnp.float32),
         x_last_m=jnp.asarray(x0_m, jnp.float32),
         t_last_s=z,
+        soft_peak_lse=jnp.asarray(_LSE_EMPTY, jnp.float32),
+        fall_pen_sum_m=z,
+        zmp_pen_sum_m=z,
+        steps=z,
     )
 
 
+def _soft_shortfall(short, s):
+    """``s softplus(short / s)``: smooth ``max(short, 0)``."""
+    return s * jax.nn.softplus(short / s)
+
+
+def cop_inside_margin_m(wrench):
+    """(2,) How far each foot's centre of pressure lies inside its sole rectangle (negative outside).
+
+    ``wrench`` rows are generalized foot forces ``[fz_n, tau_y_nm, tau_x_nm]`` about the ankle
+    point in the foot frame, so the centre of pressure is ``(-tau_y / fz, tau_x / fz)`` (the
+    horizontal forces' moment arm, the ankle height, is neglected).
+    """
+    from bhr6p_jax.robot import constants as rc
+
+    fz = jnp.maximum(wrench[:, 0], 1.0)
+    x = -wrench[:, 1] / fz
+    y = wrench[:, 2] / fz
+    a, c = jnp.asarray(rc.SOLE_A_M), jnp.asarray(rc.SOLE_C_M)
+    b, d = jnp.asarray(rc.SOLE_B_M), jnp.asarray(rc.SOLE_D_M)
+    return jnp.minimum(jnp.minimum(a - x, x + c), jnp.minimum(d - y, y + b))
+
+
 def trunk_tilt_rad(quat):
-    """Angle between the trunk's z axis and the world vertical."""
+    """Angle between the trunk's z axis and the world vertical.
+
+    ``2 asin(sqrt(x^2 + y^2))`` of the normalized quaternion, with 1e-12 under the root so the
+    derivative is finite upright (the arccos form has an infinite one there), at a bias of 1e-6 rad.
+    """
     w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    zz = 1.0 - 2.0 * (x * x + y * y)  # R[2, 2]
-    return jnp.arccos(jnp.clip(zz / jnp.maximum(w * w + x * x + y * y + z * z, 1e-12), -1.0, 1.0))
+    s2 = (x * x + y * y) / jnp.maximum(w * w + x * x + y * y + z * z, 1e-12)
+    return 2.0 * jnp.arcsin(jnp.clip(jnp.sqrt(s2 + 1e-12), 0.0, 1.0))
 
 
 def update(
@@ -97,8 +159,15 @@ def update(
     zmp_m,
     zmp_ref_m,
     weight_n,
+    wrench=None,
+    sur: SurrogateConfig | None = None,
 ) -> Accum:
-    """One control step's contribution; frozen once fallen or diverged."""
+    """One control step's contribution; frozen once fallen or diverged.
+
+    The surrogates' fall and ZMP penalties keep accumulating after a fall (frozen only on
+    divergence), so that falling never lowers the loss; ``wrench`` (2, 3) feeds the ZMP margin.
+    """
+    sur = sur or SurrogateConfig()
     diverged = acc.diverged | ~finite
     live = ~(acc.fallen | diverged)
     height = pelvis_pos_m[2] - jnp.mean(ankle_z_m)
@@ -120,10 +189,30 @@ def update(
     x_start = jnp.where(upd & before_walk, pelvis_pos_m[0], acc.x_walk_start_m)
     x_last = jnp.where(upd, pelvis_pos_m[0], acc.x_last_m)
     t_last = jnp.where(upd, time_s, acc.t_last_s)
-    return Accum(fallen, fall_time, diverged, peak, zmp_sq, zmp_n, fz_sq, fz_n_count, x_start, x_last, t_last)
+
+    t = sur.impact_temperature_n
+    step_lse = jax.nn.logsumexp(fz_n / t)
+    lse = jnp.where(upd, jnp.logaddexp(acc.soft_peak_lse, step_lse), acc.soft_peak_lse)
+    counted = ~diverged
+    h_short = crit.fall_height_m + sur.fall_height_margin_m - height
+    tilt_short = trunk_tilt_rad(pelvis_quat) - (crit.fall_tilt_rad - sur.fall_tilt_margin_rad)
+    # The tilt's shortfall is turned into metres at the pelvis height's scale (1 rad ~ 1 m).
+    fall_pen = _soft_shortfall(h_short, sur.softness_m) + _soft_shortfall(tilt_short, sur.softness_rad)
+    fall_sum = acc.fall_pen_sum_m + jnp.where(counted, fall_pen, 0.0)
+    zmp_sum = acc.zmp_pen_sum_m
+    if wrench is not None:
+        share = jnp.clip(wrench[:, 0] / weight_n, 0.0, 1.0)
+        short = sur.zmp_margin_m - cop_inside_margin_m(wrench)
+        zmp_pen = jnp.sum(share * _soft_shortfall(short, sur.softness_m))
+        zmp_sum = zmp_sum + jnp.where(counted, zmp_pen, 0.0)
+    steps = acc.steps + counted.astype(jnp.float32)
+    return Accum(fallen, fall_time, diverged, peak, zmp_sq, zmp_n, fz_sq, fz_n_count, x_start, x_last, t_last,
+                 lse, fall_sum, zmp_sum, steps)
 
 
-def finalize(acc: Accum, walk_start_s: float) -> Metrics:
+def finalize(acc: Accum, walk_start_s: float, sur: SurrogateConfig | None = None) -> Metrics:
+    sur = sur or SurrogateConfig()
+    n = jnp.maximum(acc.steps, 1.0)
     walked_s = jnp.maximum(acc.t_last_s - walk_start_s, 1e-6)
     distance = acc.x_last_m - acc.x_walk_start_m
     speed = jnp.where(acc.t_last_s > walk_start_s, distance / walked_s * 3.6, 0.0)
@@ -137,4 +226,7 @@ def finalize(acc: Accum, walk_start_s: float) -> Metrics:
         distance_m=distance,
         zmp_rms_m=jnp.sqrt(acc.zmp_sq_sum / jnp.maximum(acc.zmp_count, 1.0)),
         force_rms_n=jnp.sqrt(acc.fz_sq_sum / jnp.maximum(acc.fz_count, 1.0)),
+        soft_impact_peak_n=sur.impact_temperature_n * acc.soft_peak_lse,
+        fall_margin_loss_m=acc.fall_pen_sum_m / n,
+        zmp_margin_loss_m=acc.zmp_pen_sum_m / n,
     )

@@ -35,6 +35,10 @@ class EngineConfig:
     joint_noise_rad: float = 0.01  # std of the initial joint perturbation per world (worlds differ)
     ft_noise_n: float = 0.0  # std of force/torque sensor noise per world and step
     checkpoint_steps: bool = False  # jax.checkpoint each control step (for reverse mode)
+    # Truncated backpropagation: gradients flow within windows of this many control steps and
+    # stop (jax.lax.stop_gradient on the carried state) between them; 0 = one window.
+    window_steps: int = 0
+    surrogate: metrics_lib.SurrogateConfig = field(default_factory=metrics_lib.SurrogateConfig)
 
 
 class WorldInit(NamedTuple):
@@ -227,6 +231,8 @@ def make_rollout(
                 zmp_m=zmp,
                 zmp_ref_m=zmp_des,
                 weight_n=weight_n,
+                wrench=obs.wrench,
+                sur=cfg.surrogate,
             )
             trace = None
             if cfg.trace_every:
@@ -251,7 +257,35 @@ def make_rollout(
 
         n_steps = plan.time_s.shape[0]
         ks = jnp.arange(n_steps)
-        if cfg.trace_every:
+        if cfg.window_steps and cfg.trace_every:
+            raise ValueError("window_steps and trace_every cannot be combined")
+        if cfg.window_steps:
+            w = cfg.window_steps
+            n_windows = n_steps // w
+            n_used = n_windows * w
+            xs = jax.tree.map(lambda a: a[:n_used].reshape((n_windows, w) + a.shape[1:]), (plan, ks))
+
+            def truncate(carry):
+                # The state's history is cut, but the parameters' direct path is kept: each
+                # controller-state leaf keeps its value and takes the derivative that
+                # ``controller.init`` gives it (the gains computed from the parameters; zero
+                # for filter states that start at rest).
+                d_c, cstate_c, acc_c = jax.lax.stop_gradient(carry)
+                fresh = controller.init(params)
+                cstate_c = jax.tree.map(lambda v, f: v + (f - jax.lax.stop_gradient(f)), cstate_c, fresh)
+                return d_c, cstate_c, acc_c
+
+            def window(carry, xs_window):
+                carry, _ = jax.lax.scan(control_step, truncate(carry), xs_window)
+                return carry, None
+
+            carry, _ = jax.lax.scan(window, (d, cstate, acc), xs)
+            if n_used < n_steps:  # the tail, a last shorter window
+                tail = jax.tree.map(lambda a: a[n_used:], (plan, ks))
+                carry, _ = jax.lax.scan(control_step, truncate(carry), tail)
+            acc = carry[2]
+            traces = {}
+        elif cfg.trace_every:
             every = cfg.trace_every
             n_chunks = n_steps // every
             n_used = n_chunks * every
@@ -265,7 +299,7 @@ def make_rollout(
         else:
             (_, _, acc), _ = jax.lax.scan(control_step, (d, cstate, acc), (plan, ks))
             traces = {}
-        return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s), traces)
+        return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s, cfg.surrogate), traces)
 
     batched = jax.vmap(world, in_axes=(model_in_axes, None, 0, 0))
     return jax.jit(batched)

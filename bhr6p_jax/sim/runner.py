@@ -6,6 +6,7 @@ run are timed apart) and returns NumPy metrics per world.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import json
@@ -82,8 +83,12 @@ def terrain_key(seed: int):
     return jax.random.fold_in(jax.random.PRNGKey(seed), 0)
 
 
-def prepare(cfg: RunConfig, info: bool = True):
-    """Everything a rollout needs, without running it: ``(fn, args, terrain_info)``."""
+def prepare(cfg: RunConfig, info: bool = True, solver_iterations: int | None = None):
+    """Everything a rollout needs, without running it: ``(fn, args, terrain_info)``.
+
+    ``solver_iterations`` overrides the model's constraint-solver iterations; reverse-mode
+    gradients through ``mjx.step`` need 1 (more iterations run in a ``while_loop``).
+    """
     from mujoco import mjx
 
     from bhr6p_jax import terrain
@@ -91,6 +96,9 @@ def prepare(cfg: RunConfig, info: bool = True):
 
     spec = terrain_spec(cfg.run.terrain)
     mj_model = terrain_model(spec)
+    if solver_iterations is not None and solver_iterations != mj_model.opt.iterations:
+        mj_model = copy.deepcopy(mj_model)
+        mj_model.opt.iterations = solver_iterations
     gait = cfg.gait
     plan = make_plan(gait, cfg.run.seconds)
     controller, params, info_fn = controller_and_params(cfg.run.controller, cfg.controller)
