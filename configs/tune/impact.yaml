@@ -1,0 +1,24 @@
+# Lower the impact at touchdown on flat ground at 4.09 km/h without more falls: four DSD springs
+# and dampers of Holding (swing leg) and Compliance (support leg), tuned by forward-mode
+# gradients on 256 fresh worlds of 2 s per iteration (the stand and the first three
+# touchdowns), validated on 1024 held-out worlds of 6 s.  Sized for a GPU; on two CPU cores
+# use configs/tune/quick.yaml.
+#
+#   bhr6p tune configs/tune/impact.yaml
+parameters:
+  holding.z.k1: {}
+  holding.z.d1: {}
+  compliance.z.k1: {low: 5.0e+6, high: 2.0e+8}
+  compliance.z.d1: {}
+terrain: flat
+speed_kmh: 4.09
+iterations: 24
+train: {worlds: 256, seconds: 2.0, seed: 100}
+heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
+heldout_every: 8
+gradient: {mode: forward, window_steps: 0}
+optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
+loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 20.0}
+objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
+random_search: {enabled: true}
+out: results/tune/impact
