@@ -1,0 +1,222 @@
+"""Gradient tuning: the file's validation, the bounded parameter map, forward-mode derivatives of
+a short closed-loop rollout against central finite differences, and a tiny tuning run that is
+interrupted, resumed, and ends equal to an uninterrupted one.
+
+The training and the held-out worlds share one shape (2 worlds x 0.2 s), so the gradient
+program is compiled once and the true-metric rollout once (the held-out evaluation and the
+random-search sweep load the same program from the persistent compilation cache).
+"""
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import yaml
+
+from bhr6p_jax import config as config_lib
+from bhr6p_jax.config import ConfigError
+from bhr6p_jax.control.params import BOUNDS
+from bhr6p_jax.sim import runner
+from bhr6p_jax.tune import gradient
+from bhr6p_jax.tune import sweep as sweep_lib
+
+# Central differences of a float32 contact simulation: steps of 3e-3 in the unconstrained
+# coordinate are where truncation and rounding errors were smallest (measured: 1e-2 already
+# crosses kinks of the contact dynamics, 1e-3 drowns in float32 rounding).  The loss is only
+# piecewise smooth (contacts, clamps), so differences over +-3e-3 still straddle small kinks:
+# measured, the larger entries (about 7e-3) agree within 10 %, the smallest (5e-4) within 7e-4.
+FD_EPS = 3e-3
+FD_RTOL = 0.15
+FD_ATOL = 1e-3
+
+TINY = {
+    "parameters": {
+        "holding.z.k1": {},
+        "compliance.z.k1": {"low": 5.0e6, "high": 2.0e8},
+        "compliance.pitch.k1": {},
+    },
+    "terrain": "flat",
+    "speed_kmh": 4.09,
+    "iterations": 3,
+    "train": {"worlds": 2, "seconds": 0.2, "seed": 100},
+    "heldout": {"worlds": 2, "seconds": 0.2, "seed": 9000},
+    "heldout_every": 2,
+    "gradient": {"mode": "forward"},
+    "optimizer": {"name": "adam", "learning_rate": 0.2, "clip_norm": 1.0, "schedule": "cosine"},
+    "loss": {"impact_weight": 1.0, "fall_weight": 20.0, "zmp_margin_weight": 20.0, "force_tracking_weight": 1.0},
+}
+
+
+def _tune(out, **changes):
+    return gradient.parse({**TINY, **changes}, out=str(out))
+
+
+# -- validation ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"iteratons": 3}, "unknown key 'iteratons' (did you mean iterations?"),
+    ({"parameters": {"holding.z.k9": {}}}, "parameters.holding.z.k9: unknown parameter"),
+    ({"parameters": {"holding.z.k1": [1.0e6, 2.0e6]}}, "needs a range"),
+    ({"parameters": {"holding.z.k1": {"low": 8.0e6, "high": 1.0e6}}}, "reversed bounds"),
+    ({"gradient": {"mode": "sideways"}}, "gradient.mode: unknown mode 'sideways'"),
+    ({"gradient": {"windows": 3}}, "unknown key 'gradient.windows'"),
+    ({"optimizer": {"name": "lbfgs"}}, "optimizer.name: unknown optimizer"),
+    ({"optimizer": {"learning_rate": 0.0}}, "optimizer.learning_rate: expected > 0"),
+    ({"heldout": {"worlds": 2, "seconds": 0.2, "seed": 100}}, "heldout.seed: must differ from train.seed"),
+    ({"train": {"worlds": 0, "seconds": 0.2, "seed": 1}}, "train.worlds"),
+    ({"loss": {"impact_weight": 0.0, "fall_weight": 0.0, "zmp_margin_weight": 0.0}}, "loss: every weight is 0"),
+    ({"terrain": "moon"}, "terrain:"),
+])
+def test_bad_tuning_files_get_one_line_errors(tmp_path, change, message):
+    with pytest.raises(ConfigError) as err:
+        _tune(tmp_path, **change)
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="tuning file not found"):
+        gradient.load(tmp_path / "nope.yaml")
+
+
+def test_shipped_tuning_files_parse():
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parents[1] / "configs" / "tune").glob("*.yaml"))
+    assert {f.stem for f in files} >= {"quick", "impact"}
+    for f in files:
+        t = gradient.load(f)
+        assert t.iterations >= 1 and t.columns
+
+
+# -- the parameter map -----------------------------------------------------------------------
+
+
+def test_parameter_map_starts_at_the_defaults_and_stays_in_bounds(tmp_path):
+    t = _tune(tmp_path)
+    defaults = sweep_lib.tunable_leaves("hierarchical")
+    start = gradient.numpy_values(t, gradient.initial_z(t))
+    for a in t.axes:
+        want = float(defaults[a.leaf] if a.index is None else defaults[a.leaf][a.index])
+        got = float(start[a.leaf] if a.index is None else start[a.leaf][a.index])
+        assert got == pytest.approx(min(max(want, a.low), a.high), rel=1e-4)
+    for z in (-60.0, 60.0):
+        v = gradient.numpy_values(t, np.full(len(t.axes), z, np.float32))
+        for a in t.axes:
+            x = float(v[a.leaf])
+            assert a.low * (1 - 1e-6) <= x <= a.high * (1 + 1e-6)
+
+
+def test_fuzzy_breakpoints_stay_ordered(tmp_path):
+    t = _tune(tmp_path, parameters={"fuzzy.h_breakpoints": {}})
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        v = gradient.numpy_values(t, rng.normal(0.0, 3.0, len(t.axes)).astype(np.float32))["fuzzy.h_breakpoints"]
+        assert np.all(np.diff(v) >= 0.0)
+        lo, hi, _ = BOUNDS["fuzzy.h_breakpoints"]
+        assert np.all(v >= np.asarray(lo) - 1e-6) and np.all(v <= np.asarray(hi) + 1e-6)
+
+
+# -- derivatives -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def compiled_gradient(tmp_path_factory):
+    t = _tune(tmp_path_factory.mktemp("g"))
+    cfg = t.run_config(t.train)
+    fn, args, _ = runner.prepare(cfg, info=False)
+    f = gradient.make_loss_and_jacobian(t, fn, "forward")
+    z0 = jnp.asarray(gradient.initial_z(t))
+    w = jnp.asarray(t.loss.weights())
+    return t, f.lower(z0, w, *args).compile(), z0, w, args
+
+
+def test_forward_mode_jacobian_matches_central_differences(compiled_gradient):
+    t, f, z0, _, args = compiled_gradient
+    # The impact and force-tracking terms (about 1 each): float32 rounding of a loss near 1
+    # moves a central difference by about 1e-7 / FD_EPS, far below FD_ATOL.  (The weights are
+    # an argument of the compiled program, so this reuses it.)
+    w = jnp.asarray([1.0, 0.0, 0.0, 1.0, 0.0], jnp.float32)
+    loss, jac = (np.asarray(x) for x in f(z0, w, *args))
+    assert loss.shape == (2,) and jac.shape == (2, len(t.axes))
+    assert np.all(np.isfinite(jac))
+    fd = np.zeros_like(jac)
+    for i in range(len(t.axes)):
+        e = np.zeros(len(t.axes), np.float32)
+        e[i] = FD_EPS
+        lp = np.asarray(f(z0 + e, w, *args)[0])
+        lm = np.asarray(f(z0 - e, w, *args)[0])
+        fd[:, i] = (lp - lm) / (2 * FD_EPS)
+    # Holding acts only on a swing leg: in 0.2 s of standing its gain cannot matter.
+    assert np.all(jac[:, 0] == 0.0) and np.allclose(fd[:, 0], 0.0, atol=1e-6)
+    assert np.abs(jac[:, 1:]).max() > 5 * FD_ATOL  # the support leg's gains do matter
+    np.testing.assert_allclose(jac, fd, rtol=FD_RTOL, atol=FD_ATOL)
+
+
+# -- a tiny run, interrupted and resumed -----------------------------------------------------
+
+
+def _curve(path):
+    lines = (path / gradient.CURVE_CSV).read_text().splitlines()
+    head = lines[0].split(",")
+    keep = [i for i, k in enumerate(head) if k != "iteration_s"]
+    return [[row.split(",")[i] for i in keep] for row in lines]
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory, compiled_gradient):
+    out = tmp_path_factory.mktemp("full")
+    t = _tune(out)
+    return t, gradient.run(t, show_progress=False), out
+
+
+def test_tuning_run_writes_its_results(full_run):
+    t, res, out = full_run
+    for name in ("learning_curve.csv", "learning_curve.png", "checkpoint.json", "tune.yaml", "tuned.yaml",
+                 "summary.json", "versions.json", "random_search/results.csv"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("heldout_before", "heldout_after", "random_search", "iterations", "config", "wall_s"):
+        assert key in s
+    for part in ("heldout_before", "heldout_after", "random_search"):
+        m = s[part]
+        assert m["fall_rate_lo"] <= m["fall_rate"] <= m["fall_rate_hi"]
+        assert m["impact_peak_bw_p95"] > 0.5
+    assert s["random_search"]["candidates"] == t.iterations  # the same primal physics steps
+    assert s["iterations"] == t.iterations
+    # The tuned config is one that `bhr6p rollout --config` accepts, with the final parameters.
+    cfg = config_lib.build(config_lib.load_yaml(out / "tuned.yaml"))
+    last = dict(zip(_curve(out)[0], _curve(out)[-1]))
+    for a in t.axes:
+        assert cfg.controller[a.leaf] == pytest.approx(float(last[a.name]), rel=1e-6)
+    assert cfg.run.seed == t.heldout.seed
+    # The held-out row of iteration 0 is the paper parameters' own.
+    first = dict(zip(_curve(out)[0], _curve(out)[1]))
+    assert float(first["heldout_impact_peak_bw_p95"]) == pytest.approx(s["heldout_before"]["impact_peak_bw_p95"])
+
+
+def test_interrupted_run_resumes_to_the_same_curve(full_run, tmp_path):
+    t, _, out_full = full_run
+    t2 = _tune(tmp_path)
+    assert gradient.run(t2, show_progress=False, stop_after=1) is None
+    ck = json.loads((tmp_path / gradient.CHECKPOINT).read_text())
+    assert ck["iteration"] == 1
+    with pytest.raises(ConfigError, match="holds a tuning run"):
+        gradient.run(t2, show_progress=False)
+    gradient.run(t2, resume=True, show_progress=False)
+    assert _curve(tmp_path) == _curve(out_full)
+    changed = gradient.parse({**TINY, "iterations": 5}, out=str(tmp_path))
+    with pytest.raises(ConfigError, match="differs"):
+        gradient.run(changed, resume=True, show_progress=False)
+
+
+def test_paired_p95_difference_is_the_difference_of_p95s():
+    rng = np.random.default_rng(1)
+    before = rng.normal(1.5, 0.05, 400)
+    after = before - 0.1
+    d = gradient.paired_p95_difference(before, after)
+    assert d["value"] == pytest.approx(-0.1, abs=1e-12)
+    assert d["lo"] <= -0.1 + 1e-9 and d["hi"] >= -0.1 - 1e-9
+    assert math.isfinite(d["lo"]) and d["hi"] - d["lo"] < 1e-9  # a constant shift has no spread
