@@ -12,7 +12,6 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import yaml
 
 from bhr6p_jax import config as config_lib
 from bhr6p_jax.config import ConfigError
@@ -220,3 +219,14 @@ def test_paired_p95_difference_is_the_difference_of_p95s():
     assert d["value"] == pytest.approx(-0.1, abs=1e-12)
     assert d["lo"] <= -0.1 + 1e-9 and d["hi"] >= -0.1 - 1e-9
     assert math.isfinite(d["lo"]) and d["hi"] - d["lo"] < 1e-9  # a constant shift has no spread
+
+
+def test_a_world_with_a_non_finite_gradient_is_dropped_and_counted():
+    loss = np.asarray([1.0, 2.0, np.nan, 4.0])
+    jac = np.asarray([[1.0, 0.0], [3.0, 2.0], [5.0, 5.0], [np.inf, 1.0]])
+    mean_loss, grad, n_ok = gradient.reduce_worlds(loss, jac)
+    assert n_ok == 2
+    assert mean_loss == pytest.approx(1.5)
+    np.testing.assert_allclose(grad, [2.0, 1.0])
+    mean_loss, grad, n_ok = gradient.reduce_worlds(np.full(2, np.nan), np.ones((2, 3)))
+    assert n_ok == 0 and math.isnan(mean_loss) and np.all(grad == 0.0)

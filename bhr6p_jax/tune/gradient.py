@@ -422,6 +422,19 @@ def make_loss_and_jacobian(tune: Tune, fn, mode: str):
     return jax.jit(g)
 
 
+def reduce_worlds(loss_w: np.ndarray, jac: np.ndarray) -> tuple[float, np.ndarray, int]:
+    """Mean loss and gradient over the worlds whose loss and gradient are finite, and their count.
+
+    A world with any non-finite entry is dropped whole; with none left the gradient is zero
+    (the update is skipped) and the loss NaN.
+    """
+    finite = np.isfinite(loss_w) & np.all(np.isfinite(jac), axis=1)
+    n_ok = int(finite.sum())
+    if not n_ok:
+        return math.nan, np.zeros(jac.shape[1], np.float32), 0
+    return float(loss_w[finite].mean()), jac[finite].mean(axis=0), n_ok
+
+
 # -- true metrics ----------------------------------------------------------------------------
 
 
@@ -588,7 +601,6 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     ``stop_after`` returns ``None`` after that many iterations of this call, as an
     interruption would leave it (to test resuming).
     """
-    import jax
     import jax.numpy as jnp
     import optax
     import yaml
@@ -682,13 +694,9 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         _, args, _ = runner.prepare(tune.run_config(tune.train, seed=seed, engine=engine_over), info=False,
                                     solver_iterations=1 if reverse else None)
         loss_w, jac = compiled(z, weights, *args)
-        loss_w, jac = np.asarray(loss_w), np.asarray(jac)
-        finite = np.isfinite(loss_w) & np.all(np.isfinite(jac), axis=1)
-        n_ok = int(finite.sum())
-        dropped = int(finite.size - n_ok)
+        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac))
+        dropped = int(len(loss_w) - n_ok)
         dropped_total += dropped
-        grad = jac[finite].mean(axis=0) if n_ok else np.zeros(jac.shape[1], np.float32)
-        loss = float(loss_w[finite].mean()) if n_ok else math.nan
         lr = float(lr_fn(it))
         if n_ok:
             updates, opt_state = optimizer.update(jnp.asarray(grad), opt_state, z)
@@ -713,7 +721,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
             import sys
 
             sys.stderr.write(f"iteration {it + 1}/{tune.iterations}: loss {loss:.4f}, |g| {row['grad_norm']:.3g}, "
-                             f"{n_ok}/{finite.size} worlds{hd} ({row['iteration_s']:.1f} s)\n")
+                             f"{n_ok}/{len(loss_w)} worlds{hd} ({row['iteration_s']:.1f} s)\n")
         done_here += 1
         if stop_after is not None and done_here >= stop_after and not last:
             return None
