@@ -17,8 +17,8 @@ train: {worlds: 256, seconds: 2.0, seed: 100}
 heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
 heldout_every: 8
 gradient: {mode: forward, window_steps: 0}
-optimizer: {name: adam, learning_rate: 0.2, clip_norm: 1.0, schedule: cosine}
-loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 20.0}
+optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
+loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 2.0}
 objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
 random_search: {enabled: true}
 out: results/tune/impact
