@@ -44,6 +44,7 @@ TINY = {
     "gradient": {"mode": "forward"},
     "optimizer": {"name": "adam", "learning_rate": 0.2, "clip_norm": 1.0, "schedule": "cosine"},
     "loss": {"impact_weight": 1.0, "fall_weight": 20.0, "zmp_margin_weight": 20.0, "force_tracking_weight": 1.0},
+    "cmaes": {"enabled": True, "population": 2},  # 2 candidates x 1 world: the held-out shape again
 }
 
 
@@ -67,6 +68,8 @@ def _tune(out, **changes):
     ({"train": {"worlds": 0, "seconds": 0.2, "seed": 1}}, "train.worlds"),
     ({"loss": {"impact_weight": 0.0, "fall_weight": 0.0, "zmp_margin_weight": 0.0}}, "loss: every weight is 0"),
     ({"terrain": "moon"}, "terrain:"),
+    ({"cmaes": {"enabled": True, "population": 1}}, "cmaes.population: 1 is outside [2, 4096]"),
+    ({"cmaes": {"popsize": 4}}, "unknown key 'cmaes.popsize'"),
 ])
 def test_bad_tuning_files_get_one_line_errors(tmp_path, change, message):
     with pytest.raises(ConfigError) as err:
@@ -179,11 +182,13 @@ def test_tuning_run_writes_its_results(full_run):
     s = json.loads((out / "summary.json").read_text())
     for key in ("heldout_before", "heldout_after", "random_search", "iterations", "config", "wall_s"):
         assert key in s
-    for part in ("heldout_before", "heldout_after", "random_search"):
+    for part in ("heldout_before", "heldout_after", "random_search", "cmaes"):
         m = s[part]
         assert m["fall_rate_lo"] <= m["fall_rate"] <= m["fall_rate_hi"]
         assert m["impact_peak_bw_p95"] > 0.5
     assert s["random_search"]["candidates"] == t.iterations  # the same primal physics steps
+    es = s["cmaes"]
+    assert es["generations"] * es["population"] * es["worlds_per_candidate"] == t.iterations * t.train.worlds
     assert s["iterations"] == t.iterations
     # The tuned config is one that `bhr6p rollout --config` accepts, with the final parameters.
     cfg = config_lib.build(config_lib.load_yaml(out / "tuned.yaml"))
@@ -230,3 +235,42 @@ def test_a_world_with_a_non_finite_gradient_is_dropped_and_counted():
     np.testing.assert_allclose(grad, [2.0, 1.0])
     mean_loss, grad, n_ok = gradient.reduce_worlds(np.full(2, np.nan), np.ones((2, 3)))
     assert n_ok == 0 and math.isnan(mean_loss) and np.all(grad == 0.0)
+
+
+# -- CMA-ES ----------------------------------------------------------------------------------
+
+CMAES_TOL = 1e-8
+
+
+def _rosenbrock(x):
+    return float(np.sum(100.0 * (x[1:] - x[:-1] ** 2) ** 2 + (1.0 - x[:-1]) ** 2))
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_cmaes_finds_the_minimum_of_the_rosenbrock_function(n):
+    from bhr6p_jax.tune.cmaes import CMAES
+
+    es = CMAES(np.full(n, -1.0), sigma=0.5, seed=3)
+    for _ in range(600):
+        x = es.ask()
+        es.tell([_rosenbrock(v) for v in x])
+    assert _rosenbrock(es.mean) < CMAES_TOL
+    np.testing.assert_allclose(es.mean, np.ones(n), atol=1e-3)
+
+
+def test_cmaes_is_deterministic_and_ranks_failures_last():
+    from bhr6p_jax.tune.cmaes import CMAES
+
+    runs = []
+    for _ in range(2):
+        es = CMAES(np.zeros(3), sigma=1.0, population=6, seed=7)
+        for _ in range(5):
+            x = es.ask()
+            f = np.sum((x - 2.0) ** 2, axis=1)
+            f[0] = np.nan  # a failed evaluation
+            es.tell(f)
+        runs.append(es.mean.copy())
+    np.testing.assert_array_equal(runs[0], runs[1])
+    with pytest.raises(ValueError, match="expected 6 fitness values"):
+        es.ask()
+        es.tell([1.0, 2.0])

@@ -17,6 +17,7 @@ A tuning file is YAML::
            force_tracking_weight: 0.0, zmp_tracking_weight: 0.0}
     objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}   # true score, as in a sweep
     random_search: {enabled: true}  # candidates drawn with train.seed
+    cmaes: {enabled: false, population: 8, sigma: 1.0}
     out: results/tune/NAME
 
 **Loss** (per world, averaged over the worlds whose gradient is finite), of the smooth
@@ -47,7 +48,10 @@ dropped from that update and counted.
 worlds; and, with ``random_search``, the same number of simulated physics steps (primal
 rollouts; forward mode's tangents ride along in the same pass) spent on a random-search sweep
 over the same ranges and training worlds, whose best candidate is then scored on the held-out
-worlds too.
+worlds too.  With ``cmaes``, a CMA-ES (:mod:`bhr6p_jax.tune.cmaes`) in the same unconstrained
+coordinates gets the same budget too: ``iterations`` generations of ``population`` candidates on
+``train.worlds // population`` fresh training worlds each, ranked by the true objective; its final
+mean is scored on the held-out worlds.
 
 **Output** (in ``out``): ``learning_curve.csv`` (per iteration: loss, gradient norm, dropped
 worlds, learning rate, parameter values, and the held-out true metrics where evaluated),
@@ -74,7 +78,7 @@ from bhr6p_jax.tune import sweep as sweep_lib
 
 KEYS = (
     "parameters", "terrain", "speed_kmh", "iterations", "train", "heldout", "heldout_every",
-    "gradient", "optimizer", "loss", "objective", "random_search", "out",
+    "gradient", "optimizer", "loss", "objective", "random_search", "cmaes", "out",
 )
 MODES = ("forward", "reverse")
 OPTIMIZERS = ("adam", "sgd")
@@ -128,6 +132,13 @@ class RandomSearch:
 
 
 @dataclass(frozen=True)
+class CmaEs:
+    enabled: bool = False
+    population: int = 8
+    sigma: float = 1.0  # initial step in the unconstrained coordinates
+
+
+@dataclass(frozen=True)
 class Tune:
     axes: tuple[sweep_lib.Axis, ...]
     terrain: str
@@ -142,6 +153,7 @@ class Tune:
     objective: sweep_lib.Objective
     random_search: RandomSearch
     out: str
+    cmaes: CmaEs = CmaEs()
     controller: str = "hierarchical"
 
     @property
@@ -162,6 +174,7 @@ class Tune:
             "loss": dataclasses.asdict(self.loss),
             "objective": dataclasses.asdict(self.objective),
             "random_search": dataclasses.asdict(self.random_search),
+            "cmaes": dataclasses.asdict(self.cmaes),
             "out": self.out,
         }
 
@@ -283,11 +296,16 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
         raise ConfigError("loss: every weight is 0")
     objective = sweep_lib._parse_objective(data.get("objective") or {})
     rs = _section(data, "random_search", RandomSearch)
+    es = _section(data, "cmaes", CmaEs)
+    if es.enabled and not 2 <= es.population <= 4096:
+        raise ConfigError(f"cmaes.population: {es.population} is outside [2, 4096]")
+    if es.enabled and not es.sigma > 0.0:
+        raise ConfigError(f"cmaes.sigma: expected > 0, got {sweep_lib._g(es.sigma)}")
     out_dir = out if out is not None else data.get("out", f"results/tune/{name}")
     if not isinstance(out_dir, (str, Path)):
         raise ConfigError(f"out: expected a folder, got {out_dir!r}")
     tune = Tune(tuple(axes), terrain, speed, iterations, train, heldout, every, grad, opt, loss, objective, rs,
-                str(out_dir))
+                str(out_dir), es)
     try:
         tune.run_config(train)
     except ConfigError as err:
@@ -567,6 +585,8 @@ class TuneResult:
     simulated_steps: int
     dropped_worlds: int
     peak_device_bytes: int | None
+    cmaes: dict | None = None
+    cmaes_wall_s: float | None = None
 
 
 CURVE_FIXED = ("iteration", "loss", "grad_norm", "finite_worlds", "dropped_worlds", "learning_rate", "iteration_s")
@@ -758,6 +778,12 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         rs_result["parameters"] = dict(zip(tune.columns, _column_values(tune, best_leaves)))
         rs_wall = time.perf_counter() - t_rs
 
+    es_result, es_wall = None, None
+    if tune.cmaes.enabled:
+        t_es = time.perf_counter()
+        es_result = _cmaes_search(tune, heldout, show_progress)
+        es_wall = time.perf_counter() - t_es
+
     cfg_path = out / "tuned.yaml"
     note = (f"# Tuned by gradient ({tune.gradient.mode} mode, {tune.iterations} iterations); "
             f"`bhr6p rollout --config tuned.yaml` replays it on the held-out worlds.\n")
@@ -767,11 +793,60 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         heldout_before=before, heldout_after=after, random_search=rs_result, impact_p95_change_bw=change,
         iterations=tune.iterations, config=cfg_path, curve=out / CURVE_CSV, wall_s=time.perf_counter() - t_start,
         gradient_wall_s=gradient_wall, random_search_wall_s=rs_wall, simulated_steps=simulated,
-        dropped_worlds=dropped_total, peak_device_bytes=_peak_bytes(),
+        dropped_worlds=dropped_total, peak_device_bytes=_peak_bytes(), cmaes=es_result, cmaes_wall_s=es_wall,
     )
     atomic_write(out / "summary.json", json.dumps(summary(result), indent=2).encode())
     stamp = {"kind": "tune", "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
     atomic_write(out / "result.json", json.dumps(stamp).encode())
+    return result
+
+
+def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dict:
+    """CMA-ES with the gradient's budget of primal rollouts; its final mean on the held-out worlds."""
+    import sys
+
+    import jax
+
+    from bhr6p_jax import progress
+    from bhr6p_jax import terrain
+    from bhr6p_jax.sim import runner
+    from bhr6p_jax.tune.cmaes import CMAES
+
+    pop = tune.cmaes.population
+    per = max(1, tune.train.worlds // pop)
+    es = CMAES(initial_z(tune), tune.cmaes.sigma, population=pop, seed=tune.train.seed)
+    spec = runner.terrain_spec(tune.terrain)
+    batched = tuple(terrain.batched_fields(spec))
+    cand_idx = np.repeat(np.arange(pop), per)
+    world_idx = np.tile(np.arange(per), pop)
+    compiled = None
+    for g in range(tune.iterations):
+        zs = es.ask().astype(np.float32)
+        cands = [numpy_values(tune, z) for z in zs]
+        _, base, _ = runner.prepare(tune.run_config(Worlds(per, tune.train.seconds, tune.train.seed + g)), info=False)
+        args = sweep_lib._chunk_args(base, batched, cands, cand_idx, world_idx)
+        if compiled is None:
+            fn, _, _ = runner.prepare(tune.run_config(Worlds(per, tune.train.seconds, tune.train.seed)), info=False)
+            key = ("cmaes", tune.terrain, tune.speed_kmh, tune.train.seconds, pop * per)
+            if key not in _COMPILED:
+                with progress.phase(f"compiling CMA-ES rollout ({pop} x {per} worlds x {tune.train.seconds:g} s)",
+                                    show_progress):
+                    _COMPILED[key] = fn.lower(*args).compile()
+            compiled = _COMPILED[key]
+        out = compiled(*args)
+        met = {k: np.asarray(v) for k, v in jax.block_until_ready(out.metrics)._asdict().items()}
+        scores = [sweep_lib.candidate_metrics({k: v[cand_idx == c] for k, v in met.items()}, tune.objective)["score"]
+                  for c in range(pop)]
+        es.tell(scores)
+        if show_progress:
+            sys.stderr.write(f"CMA-ES generation {g + 1}/{tune.iterations}: best score {min(scores):.4f}, "
+                             f"sigma {es.sigma:.3g}\n")
+    leaves = numpy_values(tune, es.mean.astype(np.float32))
+    result = true_metrics(heldout(leaves), tune.objective)
+    result["generations"] = tune.iterations
+    result["population"] = pop
+    result["worlds_per_candidate"] = per
+    result["parameters"] = dict(zip(tune.columns, _column_values(tune, leaves)))
     return result
 
 
@@ -788,6 +863,8 @@ def summary(r: TuneResult) -> dict:
         "heldout_before": r.heldout_before,
         "heldout_after": r.heldout_after,
         "random_search": r.random_search,
+        "cmaes": r.cmaes,
+        "cmaes_wall_s": r.cmaes_wall_s,
         "impact_p95_change_bw": r.impact_p95_change_bw,
         "iterations": r.iterations,
         "config": str(r.config),
@@ -818,6 +895,7 @@ def format_summary(r: TuneResult) -> str:
         line("paper parameters", r.heldout_before),
         line("gradient-tuned", r.heldout_after),
         line("random search (same steps)", r.random_search) if r.random_search is not None else "",
+        line("CMA-ES (same steps)", r.cmaes) if r.cmaes is not None else "",
         f"impact p95 change: {f(c['value'], '+.3f')} body weights [95 % CI {f(c['lo'], '+.3f')}, {f(c['hi'], '+.3f')}]",
         f"{r.iterations} iterations, {r.dropped_worlds} world gradients dropped as non-finite, "
         f"{r.wall_s:.0f} s wall ({r.gradient_wall_s:.0f} s tuning"

@@ -18,4 +18,5 @@ optimizer: {name: adam, learning_rate: 0.15, clip_norm: 1.0, schedule: cosine}
 loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 2.0}
 objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
 random_search: {enabled: true}
+cmaes: {enabled: true, population: 4, sigma: 1.0}
 out: results/tune/quick
