@@ -22,6 +22,7 @@ from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.planning import Plan
 from bhr6p_jax.robot import constants as rc
 from bhr6p_jax.robot import kinematics as kin
+from bhr6p_jax.sim import sharding
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,7 @@ def make_rollout(
     model_in_axes: Any = None,
     step_with_info: Callable | None = None,
     mocap_fn: Callable | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ):
     """Build ``rollout(mjx_model, plan, params, inits) -> Rollout`` (jitted).
 
@@ -151,6 +153,8 @@ def make_rollout(
     diagnostics, replaces ``controller.step`` when traces are on, and ``info`` is
     traced.  ``mocap_fn(terrain, time_s) -> (mocap_pos,
     mocap_quat)`` moves kinematic terrain (a rotating platform) each control step.
+    With a ``mesh`` (see :mod:`bhr6p_jax.sim.sharding`) the world axis is split over its
+    devices; the batch must then be a multiple of ``mesh.size``.
     """
     substeps = substeps_for(mj_model, cfg.control_dt_s)
     weight_n = float(rc.ROBOT_WEIGHT_N)
@@ -267,5 +271,8 @@ def make_rollout(
             traces = {}
         return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s), traces)
 
-    batched = jax.vmap(world, in_axes=(model_in_axes, None, 0, 0))
-    return jax.jit(batched)
+    axes = sharding.rollout_axes(model_in_axes)
+    batched = jax.vmap(world, in_axes=axes)
+    if mesh is None:
+        return jax.jit(batched)
+    return sharding.shard(batched, mesh, axes)

@@ -2,7 +2,10 @@
 
 ``run(cfg)`` builds the model, the plan, the controller and the per-world
 initial states, compiles the batched rollout ahead of time (so compile and
-run are timed apart) and returns NumPy metrics per world.
+run are timed apart) and returns NumPy metrics per world.  The worlds are split
+over every local device (:mod:`bhr6p_jax.sim.sharding`); a batch whose compiled
+program needs more memory than a device's budget runs in chunks of the largest
+batch that fits, with the same results as one batch.
 """
 from __future__ import annotations
 
@@ -19,8 +22,8 @@ import numpy as np
 
 from bhr6p_jax import progress
 from bhr6p_jax._io import atomic_write
-from bhr6p_jax.config import RunConfig
-from bhr6p_jax.sim import engine
+from bhr6p_jax.config import ConfigError, RunConfig
+from bhr6p_jax.sim import engine, sharding
 
 DEFAULT_TRACE_EVERY = 5  # 20 ms between trace samples at the 4 ms control period
 
@@ -32,6 +35,7 @@ class Result(NamedTuple):
     run_s: float
     config: RunConfig
     terrain: dict  # name -> np.ndarray per world: what each world's terrain was
+    memory: dict | None = None  # sharding.MemoryPlan.as_dict() of the batch, plus the chunks run
 
 
 def with_trace_every(cfg: RunConfig, every: int) -> RunConfig:
@@ -82,8 +86,18 @@ def terrain_key(seed: int):
     return jax.random.fold_in(jax.random.PRNGKey(seed), 0)
 
 
-def prepare(cfg: RunConfig, info: bool = True):
-    """Everything a rollout needs, without running it: ``(fn, args, terrain_info)``."""
+def prepare(cfg: RunConfig, info: bool = True, mesh=None):
+    """Everything a rollout needs, without running it: ``(fn, args, terrain_info)``.
+
+    With a ``mesh`` (:func:`bhr6p_jax.sim.sharding.local_mesh`), ``fn`` splits the worlds
+    over its devices and needs a batch that is a multiple of ``mesh.size``.
+    """
+    fn, args, world_info, _ = prepare_sharded(cfg, info, mesh)
+    return fn, args, world_info
+
+
+def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None):
+    """:func:`prepare` plus the world axis of each argument (``sharding.rollout_axes``)."""
     from mujoco import mjx
 
     from bhr6p_jax import terrain
@@ -107,10 +121,11 @@ def prepare(cfg: RunConfig, info: bool = True):
         model_in_axes=in_axes,
         step_with_info=info_fn if info else None,
         mocap_fn=mocap_fn,
+        mesh=mesh,
     )
     params_b = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
     inits = world_inits(mj_model, plan, batch, cfg.run.seed, world_info)
-    return fn, (m_batched, plan, params_b, inits), world_info
+    return fn, (m_batched, plan, params_b, inits), world_info, sharding.rollout_axes(in_axes)
 
 
 def walk_start_s(gait) -> float:
@@ -118,18 +133,59 @@ def walk_start_s(gait) -> float:
     return float(gait.stand_s + gait.ramp_steps * gait.step_period_s)
 
 
-def run(cfg: RunConfig, show_progress: bool = True) -> Result:
-    fn, args, world_info = prepare(cfg, info=True)
-    batch, secs = cfg.run.batch, cfg.run.seconds
-    with progress.phase(f"compiling rollout ({batch} worlds x {secs:g} s)", show_progress) as c:
-        compiled = fn.lower(*args).compile()
-    with progress.phase("simulating", show_progress) as r:
-        out = compiled(*args)
-        jax.block_until_ready(out)
-    metrics = {k: np.asarray(v) for k, v in out.metrics._asdict().items()}
-    traces = {k: np.asarray(v) for k, v in out.traces.items()}
+def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_bytes: int | None = None) -> Result:
+    """Simulate ``cfg.run.batch`` worlds over the devices of ``mesh`` (default: all local ones).
+
+    The batch (padded to a multiple of the device count by repeating its last world) is
+    compiled once; if that program needs more than ``memory_budget_bytes`` per device
+    (default :func:`~bhr6p_jax.sim.sharding.memory_budget_bytes`), the worlds run in chunks
+    of the largest batch that fits, each by one program compiled for that size.  Padding is
+    dropped from the results, which do not depend on the chunking.
+
+    Raises:
+      ConfigError: not even one world per device fits the budget.
+    """
+    mesh = sharding.local_mesh() if mesh is None else mesh
+    fn, args, world_info, axes = prepare_sharded(cfg, info=True, mesh=mesh)
+    batch, secs, n_dev = cfg.run.batch, cfg.run.seconds, mesh.size
+    budget = sharding.memory_budget_bytes(mesh) if memory_budget_bytes is None else memory_budget_bytes
+    chunk = sharding.padded(batch, n_dev)
+    label = f"compiling rollout ({batch} worlds x {secs:g} s" + (f" on {n_dev} devices)" if n_dev > 1 else ")")
+    compile_s = 0.0
+
+    def compile_for(size: int, text: str):
+        nonlocal compile_s
+        example = sharding.place(sharding.select(args, axes, sharding.padded_index(batch, size)), axes, mesh)
+        with progress.phase(text, show_progress) as c:
+            program = fn.lower(*example).compile()
+        compile_s += c["seconds"]
+        return program, sharding.measure(program, example, axes, mesh, budget)
+
+    compiled, whole = compile_for(chunk, label)
+    measured = whole
+    while not measured.fits:
+        smaller = min(measured.largest_batch(), chunk - n_dev)
+        if smaller < n_dev:
+            raise ConfigError(
+                f"memory: one world per device needs about {measured.per_world_bytes / 2**20:.1f} MiB "
+                f"besides {measured.replicated_bytes / 2**20:.1f} MiB shared, over the budget of "
+                f"{budget / 2**20:.1f} MiB per device ({sharding.BUDGET_ENV} sets it)")
+        chunk = smaller
+        compiled, measured = compile_for(chunk, f"compiling rollout in chunks of {chunk} worlds")
+    starts = range(0, batch, chunk)
+    parts = []
+    with progress.phase("simulating" + (f" ({len(starts)} chunks of {chunk} worlds)" if len(starts) > 1 else ""),
+                        show_progress) as r:
+        for start in starts:
+            worlds = sharding.select(args, axes, sharding.padded_index(batch, chunk, start))
+            out = compiled(*sharding.place(worlds, axes, mesh))
+            n = min(chunk, batch - start)
+            parts.append(jax.tree.map(lambda v: np.asarray(v)[:n], (out.metrics._asdict(), out.traces)))
+    metrics = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+    traces = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
     terrain_info = {k: np.asarray(v) for k, v in world_info.items() if not k.startswith("piece_")}
-    return Result(metrics, traces, c["seconds"], r["seconds"], cfg, terrain_info)
+    memory = {**whole.as_dict(), "chunk_worlds": chunk, "chunks": len(starts)}
+    return Result(metrics, traces, compile_s, r["seconds"], cfg, terrain_info, memory)
 
 
 def _stats(x: np.ndarray) -> dict:
@@ -165,6 +221,9 @@ def summarize(result: Result) -> dict:
         "compile_s": result.compile_s,
         "run_s": result.run_s,
         "wall_s": result.compile_s + result.run_s,
+        "devices": result.memory["devices"] if result.memory else 1,
+        "chunks": result.memory["chunks"] if result.memory else 1,
+        "chunk_worlds": result.memory["chunk_worlds"] if result.memory else n,
     }
 
 
@@ -192,6 +251,7 @@ def format_summary(s: dict) -> str:
         ("ZMP tracking RMS", f(s["zmp_rms_m"] * 1000 if s["zmp_rms_m"] is not None else None, ".1f") + " mm"),
         ("foot force tracking RMS", f(s["force_rms_n"], ".0f") + " N"),
         ("diverged worlds", str(s["diverged"])),
+        ("devices / chunks", f"{s.get('devices', 1)} / {s.get('chunks', 1)} of {s.get('chunk_worlds', s['worlds'])} worlds"),
         ("compile / run", f"{s['compile_s']:.1f} s / {s['run_s']:.1f} s"),
     ]
     width = max(len(k) for k, _ in rows)
