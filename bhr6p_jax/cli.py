@@ -58,6 +58,13 @@ def _add_sweep(sub):
     p.add_argument("--dry-run", action="store_true", help="print the sweep's shape and exit, without compiling")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--distributed", action="store_true",
+                   help="share the chunks among processes joined by jax.distributed; process 0 writes OUT")
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address (or JAX_COORDINATOR_ADDRESS)")
+    p.add_argument("--num-processes", type=int, metavar="N", help="processes in all (or JAX_NUM_PROCESSES)")
+    p.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1 (or JAX_PROCESS_ID)")
+    p.add_argument("--init-timeout-s", type=float, metavar="S",
+                   help="seconds to wait for every process to join (default 300)")
     # Seconds to wait after each chunk: lets tests interrupt a sweep between chunks.
     p.add_argument("--chunk-delay-s", type=float, default=0.0, help=argparse.SUPPRESS)
 
@@ -156,18 +163,51 @@ def _json_float(v):
 def _cmd_sweep(args) -> int:
     from bhr6p_jax import config as config_lib
     from bhr6p_jax import tune
+    from bhr6p_jax.tune import distributed
 
     if args.resume and args.overwrite:
         raise config_lib.ConfigError("--resume and --overwrite exclude each other")
     if args.chunk_delay_s < 0.0:
         raise config_lib.ConfigError("--chunk-delay-s: expected a number >= 0")
+    cluster = None
+    launch_flags = {"--coordinator": args.coordinator, "--num-processes": args.num_processes,
+                    "--process-id": args.process_id, "--init-timeout-s": args.init_timeout_s}
+    if not args.distributed:
+        given = next((k for k, v in launch_flags.items() if v is not None), None)
+        if given is not None:
+            raise config_lib.ConfigError(f"{given}: only with --distributed")
+    else:
+        if args.dry_run:
+            raise config_lib.ConfigError("--dry-run: runs in one process, without --distributed")
+        launch = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
+        timeout_s = distributed.INIT_TIMEOUT_S if args.init_timeout_s is None else args.init_timeout_s
+        if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+            raise config_lib.ConfigError("--init-timeout-s: expected a number > 0")
+        try:
+            distributed.initialize(launch, timeout_s)  # before anything else touches JAX
+        except distributed.DistributedError as err:
+            sys.stderr.write(f"error: {err}\n")
+            return 1
+        cluster = distributed.Processes()
     sweep = tune.load(args.file, out=args.out)
     if args.dry_run:
         d = tune.describe(sweep)
         print(json.dumps(d) if args.json else tune.format_description(d))
         return 0
-    result = tune.run(sweep, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet,
-                      chunk_delay_s=args.chunk_delay_s)
+    try:
+        result = tune.run(sweep, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet,
+                          chunk_delay_s=args.chunk_delay_s, cluster=cluster)
+    except BaseException as err:
+        if cluster is None:
+            raise
+        # Leave at once: jax.distributed's orderly shutdown waits for every peer, and a peer
+        # blocked in a gather would keep this process for minutes.
+        code = _report_failure(err)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    if cluster is not None and not cluster.writer:
+        return 0  # process 0 prints the table
     if args.json:
         best = result.best and {
             "candidate": result.best["candidate"],
@@ -193,23 +233,29 @@ def _cmd_sweep(args) -> int:
 COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params, "sweep": _cmd_sweep}
 
 
-def main(argv=None) -> int:
+def _report_failure(err: BaseException) -> int:
+    """One line on stderr for ``err``; its exit code.  Re-raises what is not a failure to report."""
     from bhr6p_jax import config as config_lib
 
+    if isinstance(err, (config_lib.ConfigError, FileNotFoundError, PermissionError)):
+        sys.stderr.write(f"error: {err}\n")
+        return 2
+    if isinstance(err, KeyboardInterrupt):
+        sys.stderr.write("interrupted\n")
+        return 130
+    if not isinstance(err, Exception) or os.environ.get("BHR6P_DEBUG"):
+        raise err
+    # a bug: one line, the traceback on request
+    sys.stderr.write(f"error: unexpected {type(err).__name__}: {err} (set BHR6P_DEBUG=1 for the traceback)\n")
+    return 1
+
+
+def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (config_lib.ConfigError, FileNotFoundError, PermissionError) as err:
-        sys.stderr.write(f"error: {err}\n")
-        return 2
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
-        return 130
-    except Exception as err:  # a bug: one line, the traceback on request
-        if os.environ.get("BHR6P_DEBUG"):
-            raise
-        sys.stderr.write(f"error: unexpected {type(err).__name__}: {err} (set BHR6P_DEBUG=1 for the traceback)\n")
-        return 1
+    except BaseException as err:
+        return _report_failure(err)
 
 
 if __name__ == "__main__":

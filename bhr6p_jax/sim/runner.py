@@ -86,6 +86,10 @@ def terrain_key(seed: int):
     return jax.random.fold_in(jax.random.PRNGKey(seed), 0)
 
 
+_ROLLOUTS: dict = {}  # (terrain spec, controller, engine config, info, mesh) -> rollout, least recent first
+MAX_CACHED_ROLLOUTS = 8
+
+
 def prepare(cfg: RunConfig, info: bool = True, mesh=None):
     """Everything a rollout needs, without running it: ``(fn, args, terrain_info)``.
 
@@ -111,19 +115,31 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None):
     ecfg = dataclasses.replace(cfg.engine, control_dt_s=gait.control_dt_s, walk_start_s=walk_start_s(gait))
     batch = cfg.run.batch
     m_batched, in_axes, world_info = terrain.sample_worlds(
-        spec, mj_model, mjx.put_model(mj_model), terrain_key(cfg.run.seed), batch
+        spec, mj_model, mjx.put_model(mj_model, device=jax.local_devices()[0]), terrain_key(cfg.run.seed), batch
     )
-    mocap_fn = functools.partial(terrain.platform_motion, spec) if mj_model.nmocap else None
-    fn = engine.make_rollout(
-        mj_model,
-        controller,
-        ecfg,
-        model_in_axes=in_axes,
-        step_with_info=info_fn if info else None,
-        mocap_fn=mocap_fn,
-        mesh=mesh,
-    )
-    params_b = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
+    # One function per static setting, so that rollouts of the same shapes in one process are
+    # traced and compiled once (jit caches by function).  Without traces the info function is
+    # never called, so the program is the same with or without it.
+    info = info and ecfg.trace_every > 0
+    key = (spec, cfg.run.controller, ecfg, info, mesh)
+    fn = _ROLLOUTS.pop(key, None)
+    if fn is None:
+        mocap_fn = functools.partial(terrain.platform_motion, spec) if mj_model.nmocap else None
+        fn = engine.make_rollout(
+            mj_model,
+            controller,
+            ecfg,
+            model_in_axes=in_axes,
+            step_with_info=info_fn if info else None,
+            mocap_fn=mocap_fn,
+            mesh=mesh,
+        )
+    _ROLLOUTS[key] = fn
+    while len(_ROLLOUTS) > MAX_CACHED_ROLLOUTS:
+        _ROLLOUTS.pop(next(iter(_ROLLOUTS)))
+    # NumPy leaves are never weakly typed, so a rollout and a sweep's chunk of the same size
+    # are one compiled program.
+    params_b = jax.tree.map(lambda x: np.asarray(jnp.broadcast_to(x, (batch,) + jnp.shape(x))), params)
     inits = world_inits(mj_model, plan, batch, cfg.run.seed, world_info)
     return fn, (m_batched, plan, params_b, inits), world_info, sharding.rollout_axes(in_axes)
 

@@ -697,11 +697,11 @@ def chunk_layout(n_candidates: int, worlds: int, chunk_worlds: int) -> list[tupl
 
 
 def describe(sweep: Sweep) -> dict:
-    """The sweep's shape and a rough memory estimate per chunk, without compiling."""
+    """The sweep's shape and a rough memory estimate per chunk and device, without compiling."""
     import jax
     from mujoco import mjx
 
-    from bhr6p_jax.sim import runner
+    from bhr6p_jax.sim import runner, sharding
 
     cfg = sweep.run_config()
     mj_model = runner.terrain_model(runner.terrain_spec(sweep.terrain))
@@ -709,7 +709,12 @@ def describe(sweep: Sweep) -> dict:
     state_b = sum(math.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(jax.eval_shape(mjx.make_data, m)))
     steps = int(round(sweep.seconds / cfg.gait.control_dt_s))
     model_b = sum(getattr(x, "nbytes", 0) for x in jax.tree.leaves(m))
-    memory_b = sweep.chunk_worlds * STATE_COPIES * state_b + model_b + steps * 64 * 4
+    mesh = sharding.local_mesh()
+    chunk = sharding.padded(sweep.chunk_worlds, mesh.size)
+    n_chunks = -(-sweep.candidates * sweep.worlds // chunk)
+    fixed_b = model_b + steps * 64 * 4
+    memory_b = chunk // mesh.size * STATE_COPIES * state_b + fixed_b
+    budget_b = sharding.memory_budget_bytes(mesh)
     total = sweep.candidates * sweep.worlds
     return {
         "candidates": sweep.candidates,
@@ -717,10 +722,13 @@ def describe(sweep: Sweep) -> dict:
         "rollouts": total,
         "seconds": sweep.seconds,
         "control_steps": steps,
-        "chunk_shape": [sweep.chunk_worlds, steps],
-        "chunks": sweep.n_chunks,
-        "padded_worlds": sweep.n_chunks * sweep.chunk_worlds - total,
+        "chunk_shape": [chunk, steps],
+        "chunks": n_chunks,
+        "padded_worlds": n_chunks * chunk - total,
+        "devices": mesh.size,
         "memory_estimate_bytes": int(memory_b),
+        "memory_budget_bytes": budget_b,
+        "largest_chunk_worlds": sharding.largest_batch(STATE_COPIES * state_b, fixed_b, budget_b, mesh.size),
         "method": sweep.method,
         "parameters": sweep.columns,
         "out": sweep.out,
@@ -733,9 +741,11 @@ def format_description(d: dict) -> str:
         f"candidates      {d['candidates']} ({d['method']}) x {d['worlds']} worlds = {d['rollouts']} rollouts "
         f"of {d['seconds']:g} s",
         f"parameters      {', '.join(d['parameters'])}",
-        f"chunk shape     {d['chunk_shape'][0]} worlds x {d['chunk_shape'][1]} control steps",
+        f"chunk shape     {d['chunk_shape'][0]} worlds x {d['chunk_shape'][1]} control steps"
+        + (f" over {d['devices']} devices" if d["devices"] > 1 else ""),
         f"chunks          {d['chunks']} ({d['padded_worlds']} padded worlds in the last)",
-        f"memory (rough)  {mib:.1f} MiB per chunk",
+        f"memory (rough)  {mib:.1f} MiB per chunk and device; a budget of "
+        f"{d['memory_budget_bytes'] / 2**20:.0f} MiB per device holds about {d['largest_chunk_worlds']} worlds",
         f"out             {d['out']}",
     ])
 
@@ -808,55 +818,75 @@ class SweepResult:
 
 
 def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progress: bool = True,
-        chunk_delay_s: float = 0.0) -> SweepResult:
+        chunk_delay_s: float = 0.0, cluster=None) -> SweepResult:
     """Run (or finish, with ``resume``) the sweep; write the results folder; return the ranking.
 
+    Chunks hold ``chunk_worlds`` rounded up to a multiple of the local device count and are
+    split over the local devices.  ``cluster`` (:mod:`bhr6p_jax.tune.distributed`) shares
+    the chunks among processes; only its writer (process 0) writes files.
     ``chunk_delay_s`` waits after each chunk's rows are written (to test interruption).
     """
     import jax
     import yaml
 
     from bhr6p_jax import terrain
-    from bhr6p_jax.sim import runner
+    from bhr6p_jax.sim import runner, sharding
+    from bhr6p_jax.tune import distributed
 
     t0 = time.perf_counter()
+    cluster = distributed.LOCAL if cluster is None else cluster
+    show_progress = show_progress and cluster.writer
+    mesh = sharding.local_mesh()
+    chunk_worlds = sharding.padded(sweep.chunk_worlds, mesh.size)
+    resolved = {k: v for k, v in sweep.resolved().items() if k != "out"}
+    cluster.check_same("sweep", json.dumps(resolved, sort_keys=True))
+    cluster.check_same("number of local devices", str(mesh.size))
     out = Path(sweep.out)
     cands = candidates(sweep)
     col_strings = [",".join(_fmt(v) for v in _column_values(sweep, c)) for c in cands]
-    lines = _existing_rows(sweep, out, resume, overwrite, col_strings)
-    out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(f".{RESULTS_CSV}.*"):
-        stale.unlink()
-    atomic_write(out / "sweep.yaml", yaml.safe_dump(sweep.resolved(), sort_keys=False).encode())
-    atomic_write(out / "versions.json", json.dumps(versions(), indent=2).encode())
+    lines = dict(cluster.agree(lambda: sorted(_existing_rows(sweep, out, resume, overwrite, col_strings).items())))
     head = header(sweep)
     table = out / RESULTS_CSV
-    _write_table(table, head, lines)
+    if cluster.writer:
+        out.mkdir(parents=True, exist_ok=True)
+        for stale in out.glob(f".{RESULTS_CSV}.*"):
+            stale.unlink()
+        atomic_write(out / "sweep.yaml", yaml.safe_dump(sweep.resolved(), sort_keys=False).encode())
+        atomic_write(out / "versions.json", json.dumps(versions(), indent=2).encode())
+        _write_table(table, head, lines)
 
-    layout = chunk_layout(sweep.candidates, sweep.worlds, sweep.chunk_worlds)
+    layout = chunk_layout(sweep.candidates, sweep.worlds, chunk_worlds)
     todo = [c for c, (ci, _, nv) in enumerate(layout) if any(int(k) not in lines for k in ci[:nv])]
     compile_s, simulated = 0.0, 0
     if todo:
         cfg = sweep.run_config()
         spec = runner.terrain_spec(sweep.terrain)
-        fn, base_args, _ = runner.prepare(cfg, info=False)
+        fn, base_args, _, axes = runner.prepare_sharded(cfg, info=False, mesh=mesh)
         batched = tuple(terrain.batched_fields(spec))
-        first = _chunk_args(base_args, batched, cands, *layout[todo[0]][:2])
-        key = (spec, sweep.controller, sweep.seconds, cfg.gait, cfg.engine, sweep.chunk_worlds)
+
+        def chunk_args(c):
+            return sharding.place(_chunk_args(base_args, batched, cands, *layout[c][:2]), axes, mesh)
+
+        first = chunk_args(todo[0])
+        key = (spec, sweep.controller, sweep.seconds, cfg.gait, cfg.engine, chunk_worlds, mesh)
         tc = time.perf_counter()
+        on = f" on {mesh.size} devices" if mesh.size > 1 else ""
         compiled = _compiled(key, fn, first, show_progress,
-                             f"compiling rollout ({sweep.chunk_worlds} worlds x {sweep.seconds:g} s)")
+                             f"compiling rollout ({chunk_worlds} worlds x {sweep.seconds:g} s{on})")
         compile_s = time.perf_counter() - tc
+        empty = {k: np.zeros(v.shape, v.dtype) for k, v in compiled.out_info.metrics._asdict().items()}
+
+        def run_chunk(c):
+            res = compiled(*(first if c == todo[0] else chunk_args(c)))
+            return {k: np.asarray(v) for k, v in jax.block_until_ready(res.metrics)._asdict().items()}
+
         slots: dict[int, dict[str, np.ndarray]] = {}
         filled: dict[int, np.ndarray] = {}
         total = sum(layout[c][2] for c in todo)
         bar = _Progress(total, show_progress)
         done = 0
-        for c in todo:
+        for c, metrics in cluster.chunks(todo, run_chunk, empty):
             ci, wi, nv = layout[c]
-            args = first if c == todo[0] else _chunk_args(base_args, batched, cands, ci, wi)
-            res = compiled(*args)
-            metrics = {k: np.asarray(v) for k, v in jax.block_until_ready(res.metrics)._asdict().items()}
             for j in range(nv):
                 cand, world = int(ci[j]), int(wi[j])
                 if cand in lines:
@@ -872,7 +902,8 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
                 row = candidate_metrics(slots.pop(cand), sweep.objective)
                 lines[cand] = ",".join([str(cand), col_strings[cand], *(_fmt(row[k]) for k in METRIC_COLUMNS)])
                 del filled[cand]
-            _write_table(table, head, lines)
+            if cluster.writer:
+                _write_table(table, head, lines)
             done += nv
             simulated += nv
             bar.update(done, len(lines), sweep.candidates)
@@ -893,7 +924,9 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
         note = (f"# Best of {len(rows)} candidates of this sweep: candidate {cid}, score {top['score']:.4g}; "
                 f"`bhr6p rollout --config best.yaml` replays it on the sweep's worlds.\n")
         text = note + yaml.safe_dump(best_config(sweep, cands[cid]), sort_keys=False)
-        atomic_write(best_path, text.encode())
+        if cluster.writer:
+            atomic_write(best_path, text.encode())
+    cluster.finish()
     return SweepResult(
         candidates=sweep.candidates,
         completed=len(rows),
