@@ -22,10 +22,12 @@ notices (``jax.distributed``'s heartbeat timeout), and ``--resume`` finishes the
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import socket
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -254,15 +256,34 @@ class Local:
 LOCAL = Local()
 
 
+@contextlib.contextmanager
+def _c_stdout_to_stderr():
+    """Point file descriptor 1 at stderr for the duration (output of C++ code included)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class Processes:
     """The processes joined by :func:`initialize`; process 0 decides and writes."""
 
     def __init__(self):
         import jax
+        from jax.experimental import multihost_utils
 
         self.index = jax.process_index()
         self.count = jax.process_count()
         self.writer = self.index == 0
+        # The first collective connects Gloo, which announces that on the C stdout; stdout
+        # belongs to the table and the JSON, so the announcement goes to stderr.
+        with _c_stdout_to_stderr():
+            multihost_utils.process_allgather(np.zeros(1, np.uint8))
 
     def _broadcast_bytes(self, payload: bytes) -> bytes:
         from jax.experimental import multihost_utils

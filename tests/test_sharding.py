@@ -1,0 +1,202 @@
+"""Worlds over several devices and in memory-sized chunks: the same metrics as one batch on one device.
+
+Several CPU devices exist only if ``--xla_force_host_platform_device_count`` is set before JAX
+starts, so the four-device run is a fresh Python process.  Per-world metrics are compared for
+bitwise equality (:data:`SHARDED_ATOL` is zero): each device runs the single-device program on
+its own worlds, and on the CPU a world's numbers do not depend on which others share its batch
+as long as a device holds at least two worlds.  (With one world per device XLA simplifies the
+size-1 batch away and compiles different arithmetic: metrics then differ by float32 roundoff
+grown by the dynamics, about 3e-5 relative over 0.5 s.  The tests keep two per device.)
+
+Compiled programs (all 0.5 s, hierarchical, flat): 6 worlds on one device (the unchunked
+reference), 2 worlds on one device (the chunks; also every chunk of the reference sweep), 8
+worlds over four devices (in the subprocess: the padded rollout and the sweep's chunks).
+"""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from bhr6p_jax import cli
+from bhr6p_jax import config as config_lib
+from bhr6p_jax import tune
+from bhr6p_jax.sim import runner, sharding
+
+REPO = Path(__file__).resolve().parents[1]
+SHARDED_ATOL = 0.0  # bitwise: see the module docstring
+SUBPROCESS_TIMEOUT_S = 480.0
+DEVICES = 4
+OVERRIDES = {"run.batch": 6, "run.seconds": 0.5, "run.seed": 0, "run.terrain": "flat",
+             "run.controller": "hierarchical", "gait.speed_kmh": 4.09}
+SWEEP = {
+    "parameters": {"holding.z.k1": {"low": 5.0e5, "high": 8.0e6, "scale": "log"},
+                   "compliance.z.k1": {"low": 1.0e7, "high": 1.0e8}},
+    "method": "sobol", "candidates": 5, "worlds": 2, "seconds": 0.5, "seed": 0, "terrain": "flat",
+    "speed_kmh": 4.09, "controller": "hierarchical", "chunk_worlds": 2,
+}
+SWEEP_FOUR_DEVICES = {**SWEEP, "chunk_worlds": 5}  # rounded up to 8: two worlds per device
+
+pytestmark = pytest.mark.skipif(jax.default_backend() != "cpu", reason="compares against CPU runs")
+
+
+def _assert_same_metrics(a: dict, b: dict):
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=0.0, atol=SHARDED_ATOL, err_msg=k)
+
+
+# -- units -----------------------------------------------------------------------------------
+
+
+def test_padding_repeats_the_last_world():
+    assert sharding.padded(3, 4) == 4 and sharding.padded(8, 4) == 8 and sharding.padded(9, 1) == 9
+    assert sharding.padded_index(3, 4).tolist() == [0, 1, 2, 2]
+    assert sharding.padded_index(5, 2, start=4).tolist() == [4, 4]
+    model = {"shared": np.arange(3.0), "per_world": np.arange(6.0).reshape(3, 2)}
+    model_axes = {"shared": None, "per_world": 0}
+    args = (model, np.ones(7), {"k": np.arange(3)}, np.arange(3) * 10)
+    axes = sharding.rollout_axes(model_axes)
+    out = sharding.select(args, axes, sharding.padded_index(3, 4))
+    np.testing.assert_array_equal(out[0]["shared"], model["shared"])
+    np.testing.assert_array_equal(out[0]["per_world"][:, 0], [0, 2, 4, 4])
+    np.testing.assert_array_equal(out[1], np.ones(7))
+    np.testing.assert_array_equal(out[2]["k"], [0, 1, 2, 2])
+    np.testing.assert_array_equal(out[3], [0, 10, 20, 20])
+    assert sharding.world_count(args, axes) == 3
+    assert sharding.replicated_bytes(args, axes) == 3 * 8 + 7 * 8
+    mesh = sharding.local_mesh()
+    placed = sharding.place(out, axes, mesh)
+    assert placed[3].sharding.spec == jax.sharding.PartitionSpec(sharding.WORLD_AXIS)
+    assert placed[1].sharding.spec == jax.sharding.PartitionSpec()
+
+
+def test_largest_batch_and_budget():
+    assert sharding.largest_batch(100.0, 50, 1050, 4) == 40
+    assert sharding.largest_batch(100.0, 50, 149, 4) == 0
+    plan = sharding.MemoryPlan(worlds=8, devices=4, program_bytes=1050, replicated_bytes=50, budget_bytes=800)
+    assert plan.per_world_bytes == 500.0 and not plan.fits and plan.largest_batch() == 4
+    mesh = sharding.local_mesh()
+    assert sharding.memory_budget_bytes(mesh, {sharding.BUDGET_ENV: "12345"}) == 12345
+    assert sharding.memory_budget_bytes(mesh, {}) > 0
+    for bad in ("0", "-5", "1e9", "lots"):
+        with pytest.raises(config_lib.ConfigError, match=sharding.BUDGET_ENV):
+            sharding.memory_budget_bytes(mesh, {sharding.BUDGET_ENV: bad})
+
+
+# -- the four-device run starts first: it compiles while this process compiles its own ----------
+
+FOUR_DEVICES = r"""
+import json, sys
+import numpy as np
+import jax
+from bhr6p_jax import config as config_lib, tune
+from bhr6p_jax.sim import runner
+
+out, overrides, sweep_data = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
+result = runner.run(config_lib.build({}, overrides), show_progress=False)
+np.savez(out + "/metrics.npz", **result.metrics)
+sweep = tune.parse(sweep_data, out=out + "/sweep")
+tune.run(sweep, show_progress=False)
+info = {"devices": jax.local_device_count(), "memory": result.memory,
+        "describe": tune.format_description(tune.describe(sweep))}
+with open(out + "/info.json", "w") as f:
+    json.dump(info, f)
+"""
+
+
+@pytest.fixture(scope="module")
+def four_devices(tmp_path_factory):
+    """The running four-device process and its output folder."""
+    out = tmp_path_factory.mktemp("four_devices")
+    env = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={DEVICES}".strip()}
+    with open(out / "stderr.txt", "w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", FOUR_DEVICES, str(out), json.dumps(OVERRIDES), json.dumps(SWEEP_FOUR_DEVICES)],
+            env=env, stdout=subprocess.DEVNULL, stderr=stderr)
+    yield proc, out
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+# -- one device, one batch or chunks ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def unchunked(four_devices):
+    return runner.run(config_lib.build({}, OVERRIDES), show_progress=False)
+
+
+@pytest.fixture(scope="module")
+def reference_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sharding") / "one_device"
+    tune.run(tune.parse(SWEEP, out=str(out)), show_progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def two_world_bytes(reference_sweep):
+    """What the 2-world program (compiled by the reference sweep already) needs per device."""
+    result = runner.run(config_lib.build({}, {**OVERRIDES, "run.batch": 2}), show_progress=False)
+    return result.memory["program_bytes_per_device"]
+
+
+def test_memory_plan_of_a_batch(unchunked):
+    m = unchunked.memory
+    assert m["devices"] == 1 and m["chunks"] == 1 and m["chunk_worlds"] == 6
+    assert 0 < m["replicated_bytes_per_device"] < m["program_bytes_per_device"] <= m["budget_bytes_per_device"]
+    assert m["largest_batch"] >= 6
+
+
+def test_chunks_equal_one_batch(unchunked, two_world_bytes):
+    # A budget of exactly what 2 worlds need: the 6-world program's per-world estimate (which
+    # spreads its fixed temporaries over 6 worlds) allows 2, and their program fits.
+    chunked = runner.run(config_lib.build({}, OVERRIDES), show_progress=False, memory_budget_bytes=two_world_bytes)
+    assert chunked.memory["chunks"] == 3 and chunked.memory["chunk_worlds"] == 2
+    _assert_same_metrics(chunked.metrics, unchunked.metrics)
+
+
+def test_cli_rollout_chunks_under_the_budget_variable(unchunked, two_world_bytes, monkeypatch, capsys):
+    monkeypatch.setenv(sharding.BUDGET_ENV, str(two_world_bytes))
+    assert cli.main(["rollout", "--batch", "6", "--seconds", "0.5", "--seed", "0", "--terrain", "flat",
+                     "--speed-kmh", "4.09", "--json", "--quiet"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    ref = runner.summarize(unchunked)
+    assert s["chunks"] == 3 and s["chunk_worlds"] == 2 and s["devices"] == 1
+    for k in ("fall_rate", "impact_peak_n", "speed_kmh", "zmp_rms_m", "force_rms_n", "diverged"):
+        assert s[k] == ref[k], k
+
+
+def test_a_budget_below_one_world_is_one_error(unchunked, monkeypatch, capsys):
+    monkeypatch.setenv(sharding.BUDGET_ENV, str(unchunked.memory["replicated_bytes_per_device"]))
+    assert cli.main(["rollout", "--batch", "6", "--seconds", "0.5", "--seed", "0", "--terrain", "flat",
+                     "--speed-kmh", "4.09", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: memory: one world per device needs") and err.count("\n") == 1
+    assert sharding.BUDGET_ENV in err
+
+
+# -- four devices ----------------------------------------------------------------------------
+
+
+def test_four_devices_equal_one(four_devices, unchunked, reference_sweep):
+    proc, out = four_devices
+    assert proc.wait(timeout=SUBPROCESS_TIMEOUT_S) == 0, (out / "stderr.txt").read_text()[-3000:]
+    info = json.loads((out / "info.json").read_text())
+    assert info["devices"] == DEVICES
+    # 6 worlds padded to 8, two per device.
+    assert info["memory"]["devices"] == DEVICES and info["memory"]["chunk_worlds"] == 8
+    with np.load(out / "metrics.npz") as f:
+        _assert_same_metrics(dict(f), unchunked.metrics)
+    # chunk_worlds 5 becomes 8: 10 worlds in 2 chunks, 6 of them padding; the chunks differ
+    # from the reference's (2 worlds each), the table does not.
+    assert "8 worlds x 125 control steps over 4 devices" in info["describe"]
+    assert "2 (6 padded worlds in the last)" in info["describe"]
+    for name in ("results.csv", "best.yaml"):
+        assert (out / "sweep" / name).read_bytes() == (reference_sweep / name).read_bytes(), name
