@@ -6,6 +6,9 @@ closed loop (planner samples, controller, leg IK, sensors, metrics) and (b) a
 their ratio.  Prints one line per batch and a JSON summary at the end.
 
     python benchmarks/rollout_throughput.py --batches 64 256 --seconds 2
+
+``--devices N`` splits each batch over the first N local devices (``bhr6p_jax.sim.sharding``;
+the batch must be a multiple of N), as ``bhr6p rollout`` and ``bhr6p sweep`` do with all of them.
 """
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ import jax.numpy as jnp
 
 import bhr6p_jax  # noqa: F401  (compilation cache, quiet MJX import)
 from bhr6p_jax import config as config_lib
-from bhr6p_jax.sim import engine, runner
+from bhr6p_jax.sim import engine, runner, sharding
 
 
 def bare_step_fn(mj_model, n_steps: int, model_in_axes=None):
@@ -60,10 +63,16 @@ def main():
     ap.add_argument("--terrains", nargs="+", default=["flat"], help="terrain names or files")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--no-bare", action="store_true", help="skip the bare mjx.step reference")
+    ap.add_argument("--devices", type=int, default=0,
+                    help="split the closed loop's worlds over this many local devices (0: plain jit on one)")
     args = ap.parse_args()
+    if not 0 <= args.devices <= jax.local_device_count():
+        ap.error(f"--devices: between 0 and {jax.local_device_count()}")
+    mesh = sharding.local_mesh(jax.local_devices()[:args.devices]) if args.devices else None
 
     device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}; jax {jax.__version__}; {platform.machine()}")
+    print(f"device: {device.platform} {device.device_kind} (closed loop on {max(args.devices, 1)}); "
+          f"jax {jax.__version__}; {platform.machine()}")
     rows = []
     for terrain_name, batch in [(t, b) for t in args.terrains for b in args.batches]:
         cfg = config_lib.build(
@@ -76,7 +85,9 @@ def main():
                 "gait.speed_kmh": args.speed_kmh,
             },
         )
-        fn, fargs, _ = runner.prepare(cfg)
+        fn, fargs, _, axes = runner.prepare_sharded(cfg, mesh=mesh)
+        if mesh is not None:
+            fargs = sharding.place(fargs, axes, mesh)
         spec = runner.terrain_spec(cfg.run.terrain)
         mj_model = runner.terrain_model(runner.terrain_spec(cfg.run.terrain))
         n_control = int(fargs[1].time_s.shape[0])
@@ -100,7 +111,8 @@ def main():
         if "ratio" in row:
             line += f" | bare mjx.step {row['bare_steps_per_s']:12,.0f} steps/s (compile {row['bare_compile_s']:5.1f} s) | ratio {row['ratio']:.2f}"
         print(line, flush=True)
-    print(json.dumps({"device": f"{device.platform} {device.device_kind}", "controller": args.controller, "rows": rows}))
+    print(json.dumps({"device": f"{device.platform} {device.device_kind}", "devices": max(args.devices, 1),
+                      "controller": args.controller, "rows": rows}))
 
 
 if __name__ == "__main__":

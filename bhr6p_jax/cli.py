@@ -202,7 +202,11 @@ def _cmd_sweep(args) -> int:
             raise
         # Leave at once: jax.distributed's orderly shutdown waits for every peer, and a peer
         # blocked in a gather would keep this process for minutes.
-        code = _report_failure(err)
+        if isinstance(err, distributed.DistributedError):
+            sys.stderr.write(f"error: {err}\n")
+            code = 1
+        else:
+            code = _report_failure(err)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -267,7 +267,7 @@ def format_summary(s: dict) -> str:
         ("ZMP tracking RMS", f(s["zmp_rms_m"] * 1000 if s["zmp_rms_m"] is not None else None, ".1f") + " mm"),
         ("foot force tracking RMS", f(s["force_rms_n"], ".0f") + " N"),
         ("diverged worlds", str(s["diverged"])),
-        ("devices / chunks", f"{s.get('devices', 1)} / {s.get('chunks', 1)} of {s.get('chunk_worlds', s['worlds'])} worlds"),
+        ("devices / chunks", f"{s['devices']} / {s['chunks']} of {s['chunk_worlds']} worlds"),
         ("compile / run", f"{s['compile_s']:.1f} s / {s['run_s']:.1f} s"),
     ]
     width = max(len(k) for k, _ in rows)

@@ -295,16 +295,21 @@ class Processes:
         return bytes(np.asarray(multihost_utils.broadcast_one_to_all(buf), np.uint8))
 
     def agree(self, decide: Callable[[], Any]) -> Any:
-        """Process 0's ``decide()`` (JSON data) for every process; its ConfigError raised on all."""
-        payload = b""
+        """Process 0's ``decide()`` (JSON data) for every process.  If it raises ConfigError or
+        OSError (a results folder it cannot read), process 0 raises that and the others a
+        ConfigError that quotes it."""
+        payload, failure = b"", None
         if self.writer:
             try:
                 payload = json.dumps({"value": decide()}).encode()
-            except ConfigError as err:
+            except (ConfigError, OSError) as err:
+                failure = err
                 payload = json.dumps({"error": str(err)}).encode()
         message = json.loads(self._broadcast_bytes(payload))
+        if failure is not None:
+            raise failure
         if "error" in message:
-            raise ConfigError(message["error"] if self.writer else f"process 0: {message['error']}")
+            raise ConfigError(f"process 0: {message['error']}")
         return message["value"]
 
     def check_same(self, what: str, value: str) -> None:
@@ -325,7 +330,13 @@ class Processes:
         for start in range(0, len(todo), self.count):
             group = list(todo[start:start + self.count])
             local = run_chunk(group[self.index]) if self.index < len(group) else empty
-            gathered = multihost_utils.process_allgather(local)
+            try:
+                gathered = multihost_utils.process_allgather(local)
+            except Exception as err:  # noqa: BLE001 - a peer that died surfaces here, as XLA's error
+                text = str(err).strip().strip("'\"")
+                raise DistributedError(f"gathering chunks {group} failed, a process may have stopped "
+                                       f"(--resume finishes the sweep): {text.splitlines()[0] if text else err!r}"
+                                       ) from None
             for p, c in enumerate(group):
                 yield c, {k: np.asarray(v[p]) for k, v in gathered.items()}
 
