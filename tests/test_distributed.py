@@ -4,13 +4,15 @@ processes on loopback whose table equals a one-process run's byte for byte.
 Both runs resume the same results folder, which holds candidates 1 and 3 of five (with made-up
 metrics: a resume keeps finished rows as they are).  The three chunks left go round-robin:
 process 0 takes chunks 0 and 4, process 1 chunk 2 and then sends an empty round; process 0
-alone writes.  The two processes compile side by side (process 1 its own program: its device
-differs); the one-process run after them loads process 0's program from the persistent cache.
+alone writes.  The two processes compile side by side (process 1 always compiles: its program
+is for its own device, and JAX writes the persistent cache from process 0 only); the
+one-process run after them loads process 0's program from the persistent cache.
 """
 import os
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import jax
@@ -110,6 +112,50 @@ def test_cli_bad_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, args,
         code = exit_.code
     err = capsys.readouterr().err
     assert code == 2 and err.startswith(start) and err.count("\n") == 1, err
+
+
+def _meet(launches, timeout_s=10.0, coordinator_timeout_s=None):
+    """Run :func:`distributed.rendezvous` for each launch in its own thread; their errors."""
+    errors = {}
+
+    def one(launch):
+        try:
+            wait = coordinator_timeout_s if launch.process_id == 0 and coordinator_timeout_s else timeout_s
+            distributed.rendezvous(launch, wait)
+        except distributed.DistributedError as err:
+            errors[launch.process_id] = str(err)
+
+    threads = [threading.Thread(target=one, args=(launch,)) for launch in launches]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return errors
+
+
+def test_rendezvous_meets_every_process():
+    address = f"127.0.0.1:{_free_port()}"
+    assert _meet([distributed.Launch(address, 3, i) for i in (2, 0, 1)]) == {}
+
+
+def test_rendezvous_refuses_inconsistent_processes():
+    address = f"127.0.0.1:{_free_port()}"
+    errors = _meet([distributed.Launch(address, 2, 0), distributed.Launch(address, 3, 1)])
+    assert errors[0] == "process 1 counts 3 processes, process 0 counts 2"
+    assert errors[1] == "process 0: process 1 counts 3 processes, process 0 counts 2"
+    address = f"127.0.0.1:{_free_port()}"
+    errors = _meet([distributed.Launch(address, 3, 0), distributed.Launch(address, 3, 1),
+                    distributed.Launch(address, 3, 1)])
+    assert errors[0] == "two processes say they are process 1"
+    assert errors[1] == "process 0: two processes say they are process 1"  # both of them are told
+
+
+def test_rendezvous_names_a_missing_process():
+    address = f"127.0.0.1:{_free_port()}"
+    errors = _meet([distributed.Launch(address, 3, 0), distributed.Launch(address, 3, 2)],
+                   coordinator_timeout_s=1.0)
+    assert errors == {0: f"process 1 of 3 did not join {address} in time",
+                      2: "process 0: process 0 stopped waiting for the others"}
 
 
 def test_missing_coordinator_is_one_line(tmp_path):

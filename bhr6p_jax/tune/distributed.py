@@ -41,7 +41,9 @@ ENV_NUM_PROCESSES = "JAX_NUM_PROCESSES"
 ENV_PROCESS_ID = "JAX_PROCESS_ID"
 INIT_TIMEOUT_S = 300.0  # jax.distributed's default wait for every process to join
 _RETRY_S = 0.2  # between attempts to reach the coordinator
+_HELLO_TIMEOUT_S = 10.0  # for a connection to say who it is, and to hang up after the answer
 _HELLO = "bhr6p-sweep"
+_GO = b"go\n"
 
 
 class DistributedError(RuntimeError):
@@ -126,13 +128,14 @@ def _read_line(conn: socket.socket, deadline: float) -> str:
 
 
 def _serve(launch: Launch, deadline: float) -> None:
-    """Process 0: wait for processes 1..N-1 to say hello, then tell each to go on."""
+    """Process 0: wait for processes 1..N-1 to say hello, then tell each to go on (or why not)."""
     family = socket.AF_INET6 if socket.has_dualstack_ipv6() else socket.AF_INET
     try:
         server = socket.create_server(("", launch.port), family=family, dualstack_ipv6=family == socket.AF_INET6)
     except OSError as err:
         raise DistributedError(f"process 0 cannot listen on port {launch.port}: {err.strerror or err}") from None
     joined: dict[int, socket.socket] = {}
+    answer = _GO
     try:
         while len(joined) < launch.num_processes - 1:
             server.settimeout(max(deadline - time.monotonic(), 0.01))
@@ -143,29 +146,34 @@ def _serve(launch: Launch, deadline: float) -> None:
                 raise DistributedError(f"process {absent[0]} of {launch.num_processes} did not join "
                                        f"{launch.coordinator} in time") from None
             try:
-                word, n, pid = (_read_line(conn, deadline).split() + ["", "", ""])[:3]
+                hello = _read_line(conn, min(deadline, time.monotonic() + _HELLO_TIMEOUT_S))
             except OSError:
-                conn.close()
-                continue
+                hello = ""
+            word, n, pid = (hello.split() + ["", "", ""])[:3]
             if word != _HELLO:  # not one of ours (a port scan, say): ignore it
                 conn.close()
                 continue
-            problem = None
             if n != str(launch.num_processes):
                 problem = f"process {pid} counts {n} processes, process 0 counts {launch.num_processes}"
-            elif not pid.isdigit() or not 0 < int(pid) < launch.num_processes or int(pid) in joined:
-                problem = f"a second process {pid} joined, or one outside 1..{launch.num_processes - 1}"
-            if problem is not None:
-                conn.sendall(f"error {problem}\n".encode())
-                conn.close()
-                raise DistributedError(problem)
-            joined[int(pid)] = conn
-        for conn in joined.values():
-            conn.sendall(b"go\n")
-        for conn in joined.values():  # the peers close first, so that the port is free at once
-            _read_line(conn, deadline)
+            elif not pid.isdigit() or not 0 < int(pid) < launch.num_processes:
+                problem = f"process {pid} is outside 1..{launch.num_processes - 1}"
+            elif int(pid) in joined:
+                problem = f"two processes say they are process {pid}"
+            else:
+                joined[int(pid)] = conn
+                continue
+            joined[-1] = conn  # told below, like the others
+            answer = f"error {problem}\n".encode()
+            raise DistributedError(problem)
     finally:
+        if answer == _GO and len(joined) < launch.num_processes - 1:
+            answer = b"error process 0 stopped waiting for the others\n"
         for conn in joined.values():
+            try:
+                conn.sendall(answer)
+                _read_line(conn, min(deadline, time.monotonic() + _HELLO_TIMEOUT_S))  # they hang up first
+            except OSError:  # it has its answer or is gone; how it hangs up does not matter
+                pass
             conn.close()
         server.close()
 
@@ -182,13 +190,15 @@ def _join(launch: Launch, deadline: float) -> None:
                 raise DistributedError(f"no process 0 listening at {launch.coordinator} in time") from None
             time.sleep(_RETRY_S)
     with conn:
-        conn.sendall(f"{_HELLO} {launch.num_processes} {launch.process_id}\n".encode())
         try:
+            conn.sendall(f"{_HELLO} {launch.num_processes} {launch.process_id}\n".encode())
             reply = _read_line(conn, deadline)
         except socket.timeout:
             raise DistributedError(f"process 0 at {launch.coordinator} did not answer in time") from None
+        except OSError as err:
+            raise DistributedError(f"process 0 at {launch.coordinator} hung up: {err.strerror or err}") from None
     if reply.startswith("error "):
-        raise DistributedError(reply[len("error "):])
+        raise DistributedError(f"process 0: {reply[len('error '):]}")
     if reply != "go":
         raise DistributedError(f"process 0 at {launch.coordinator} answered {reply!r}")
 
