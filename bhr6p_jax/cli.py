@@ -189,12 +189,12 @@ def _cmd_sweep(args) -> int:
             sys.stderr.write(f"error: {err}\n")
             return 1
         cluster = distributed.Processes()
-    sweep = tune.load(args.file, out=args.out)
     if args.dry_run:
-        d = tune.describe(sweep)
+        d = tune.describe(tune.load(args.file, out=args.out))
         print(json.dumps(d) if args.json else tune.format_description(d))
         return 0
     try:
+        sweep = tune.load(args.file, out=args.out)
         result = tune.run(sweep, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet,
                           chunk_delay_s=args.chunk_delay_s, cluster=cluster)
     except BaseException as err:
