@@ -86,7 +86,7 @@ def terrain_key(seed: int):
     return jax.random.fold_in(jax.random.PRNGKey(seed), 0)
 
 
-_ROLLOUTS: dict = {}  # (terrain spec, controller, engine config, info, mesh) -> rollout, least recent first
+_ROLLOUTS: dict = {}  # (spec, controller, engine config, info, mesh) -> (model, rollout), least recent first
 MAX_CACHED_ROLLOUTS = 8
 
 
@@ -119,11 +119,12 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None):
     )
     # One function per static setting, so that rollouts of the same shapes in one process are
     # traced and compiled once (jit caches by function).  Without traces the info function is
-    # never called, so the program is the same with or without it.
+    # never called, so the program is the same with or without it.  The function is reused for
+    # the very model object it was built from only (terrain_model returns one per spec).
     info = info and ecfg.trace_every > 0
     key = (spec, cfg.run.controller, ecfg, info, mesh)
-    fn = _ROLLOUTS.pop(key, None)
-    if fn is None:
+    built_for, fn = _ROLLOUTS.pop(key, (None, None))
+    if built_for is not mj_model:
         mocap_fn = functools.partial(terrain.platform_motion, spec) if mj_model.nmocap else None
         fn = engine.make_rollout(
             mj_model,
@@ -134,7 +135,7 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None):
             mocap_fn=mocap_fn,
             mesh=mesh,
         )
-    _ROLLOUTS[key] = fn
+    _ROLLOUTS[key] = (mj_model, fn)
     while len(_ROLLOUTS) > MAX_CACHED_ROLLOUTS:
         _ROLLOUTS.pop(next(iter(_ROLLOUTS)))
     # NumPy leaves are never weakly typed, so a rollout and a sweep's chunk of the same size
