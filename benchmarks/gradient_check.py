@@ -43,6 +43,8 @@ def main():
     ap.add_argument("--modes", nargs="+", default=["forward", "forward-1", "reverse"],
                     help="forward (shipped model), forward-1 (one solver iteration), reverse (one iteration)")
     ap.add_argument("--fd", action="store_true")
+    ap.add_argument("--scan", metavar="PARAMETER", help="also print the loss of world 0 at 17 offsets of "
+                    "PARAMETER's unconstrained coordinate in [-0.05, 0.05], per mode")
     args = ap.parse_args()
     t = gradient.load(args.file, out="unused")
     worlds = gradient.Worlds(args.worlds, args.seconds, t.train.seed)
@@ -82,6 +84,17 @@ def main():
                 e[i] = 3e-3
                 fd[:, i] = (np.asarray(c(z0 + e, w, *fargs)[0]) - np.asarray(c(z0 - e, w, *fargs)[0])) / 6e-3
             row["mean_central_difference"] = np.nanmean(fd, axis=0).tolist()
+        if args.scan:
+            i = t.columns.index(args.scan)
+            offsets = np.linspace(-0.05, 0.05, 17)
+            losses = []
+            for off in offsets:
+                e = np.zeros(len(t.columns), np.float32)
+                e[i] = off
+                losses.append(float(np.asarray(c(z0 + e, w, *fargs)[0])[0]))
+            jumps = np.abs(np.diff(losses))
+            row["scan"] = {"parameter": args.scan, "offsets": offsets.tolist(), "loss_world0": losses,
+                           "largest_step_change": float(jumps.max()), "median_step_change": float(np.median(jumps))}
         print(json.dumps(row), flush=True)
     if "reverse" in jacs and "forward-1" in jacs:
         d = np.abs(jacs["reverse"] - jacs["forward-1"])

@@ -1,0 +1,23 @@
+# configs/tune/impact.yaml sized for two CPU cores (about 10 minutes): the same four DSD gains
+# and loss, 12 iterations on 8 fresh flat worlds of 2.4 s each, validated on 64 held-out worlds
+# of 6 s.
+#
+#   bhr6p tune configs/tune/impact_cpu.yaml
+parameters:
+  holding.z.k1: {}
+  holding.z.d1: {}
+  compliance.z.k1: {low: 5.0e+6, high: 2.0e+8}
+  compliance.z.d1: {}
+terrain: flat
+speed_kmh: 4.09
+iterations: 12
+train: {worlds: 8, seconds: 2.4, seed: 100}
+heldout: {worlds: 64, seconds: 6.0, seed: 9000}
+heldout_every: 4
+gradient: {mode: forward, window_steps: 0}
+optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
+loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 2.0}
+objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
+random_search: {enabled: true}
+cmaes: {enabled: false, population: 8, sigma: 1.0}
+out: results/tune/impact_cpu
