@@ -1,0 +1,503 @@
+"""Robustness envelope: success rate against terrain difficulty, from one batched search.
+
+Five difficulty axes, each a sequence of worlds that grows harder with one number:
+
+* ``stair_height_m``: one step up (and, 1.5 m later, down) across the course, its edge drawn in
+  0.62-0.78 m so that the touchdown phase on it varies;
+* ``slope_pitch_deg``: an uphill plate entered at 0.5-0.8 m;
+* ``slope_roll_deg``: a plate of :data:`ROLL_AXIS_PITCH_DEG` pitch with this roll (a roll needs
+  a pitch: see :class:`~bhr6p_jax.terrain.spec.SlopeParams`);
+* ``rough_amplitude_m``: random plane waves of this peak height from 0.5-0.8 m on;
+* ``speed_kmh``: flat ground at this commanded speed.
+
+Terrain axes are walked at the nominal speed (the folder's).  Every world of every parameter
+set and axis is a world of *one* compiled program, run in chunks of ``chunk_worlds``: the
+terrain is one heightfield whose data differ per world (stairs and plates are the courses of
+:mod:`bhr6p_jax.terrain.course` sampled on a 2 cm grid, rough ground the waves of
+:mod:`bhr6p_jax.terrain.rough`), the walking speed enters through a per-world plan, and the
+controller is a per-world choice between the hierarchy (whose parameters are per world too, so
+the chosen and the paper's parameters share it), the single spring-damper and position
+control.  Worlds that share an axis, a level and a replicate see the same terrain and the same
+initial perturbation whatever their parameter set (common random numbers).
+
+**Search.**  Round 1 tests ``levels`` evenly spaced levels from the axis's easiest to its
+hardest, ``worlds`` worlds each.  A level *passes* when at least :data:`SUCCESS_RATE` of its
+worlds neither fall nor diverge within ``seconds``; the envelope's edge is the largest level
+such that it and every easier tested level pass.  Each further round puts ``levels`` new levels
+strictly between the edge and the next failing level (or, where nothing failed, repeats the
+hardest levels with new worlds), with the same compiled program.  With fewer than 20 worlds per
+level, passing means that every world survives.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+SUCCESS_RATE = 0.95
+ROLL_AXIS_PITCH_DEG = 5.0
+"""Pitch of the plates of the roll axis (the paper's Table II alpha)."""
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One difficulty axis: ``name`` carries the unit; levels run from ``easy`` to ``hard``."""
+
+    name: str
+    label: str
+    unit: str
+    easy: float
+    hard: float
+
+
+AXES = (
+    Axis("stair_height_m", "stair height (one step up)", "m", 0.0, 0.08),
+    Axis("slope_pitch_deg", "slope pitch (uphill)", "deg", 0.0, 15.0),
+    Axis("slope_roll_deg", f"slope roll (at {ROLL_AXIS_PITCH_DEG:g} deg pitch)", "deg", 0.0, 8.0),
+    Axis("rough_amplitude_m", "rough ground (peak height)", "m", 0.0, 0.05),
+    Axis("speed_kmh", "speed on flat ground", "km/h", 1.0, 6.0),
+)
+AXIS_NAMES = tuple(a.name for a in AXES)
+
+STAIR = {"kind": "stairs", "start_x_m": [0.62, 0.78], "length_m": 1.5, "steps": 1, "profile": "up_down"}
+SLOPE = {"kind": "slope", "start_x_m": [0.5, 0.8], "length_m": 8.0}
+ROUGH = {"kind": "rough", "wavelength_m": [0.4, 0.8], "start_x_m": [0.5, 0.8], "waves": 8}
+LENGTH_MARGIN_M = 3.0
+"""Heightfield length beyond the distance walked at the fastest speed."""
+
+CONTROLLERS = ("hierarchical", "spring_damper", "position")
+
+
+@dataclass(frozen=True)
+class Options:
+    """Size of the search: ``levels`` x ``worlds`` worlds per parameter set, axis and round."""
+
+    levels: int = 4
+    worlds: int = 1
+    rounds: int = 2
+    seconds: float = 3.0
+    seed: int = 0
+    chunk_worlds: int = 40  # worlds per compiled batch (one program for every chunk and round)
+
+    def validate(self):
+        from bhr6p_jax.config import ConfigError
+
+        for name, lo, hi in (("levels", 2, 64), ("worlds", 1, 1024), ("rounds", 1, 10), ("chunk_worlds", 1, 4096)):
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ConfigError(f"envelope {name}: {v} is outside [{lo}, {hi}]")
+        if not 0.5 <= self.seconds <= 60.0:
+            raise ConfigError(f"envelope seconds: {self.seconds:g} is outside [0.5, 60]")
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    """A labelled controller with its parameter overrides (dotted names; hierarchy only)."""
+
+    label: str
+    controller: str
+    overrides: tuple = ()  # ((dotted name, value as a tuple or float), ...)
+
+    @property
+    def overrides_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.overrides}
+
+
+def _frozen(overrides: Mapping[str, Any]) -> tuple:
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()))
+
+
+def parameter_sets(chosen_label: str | None, controller: str = "hierarchical",
+                   overrides: Mapping[str, Any] | None = None) -> list[ParamSet]:
+    """The chosen parameters first (if any), then the paper's, ``spring_damper`` and ``position``.
+
+    A chosen set equal to one of the others is not repeated: that one takes the chosen label.
+    """
+    sets = [ParamSet("paper", "hierarchical"), ParamSet("spring_damper", "spring_damper"),
+            ParamSet("position", "position")]
+    if chosen_label is None:
+        return sets
+    chosen = ParamSet(chosen_label, controller, _frozen(overrides or {}) if controller == "hierarchical" else ())
+    for i, s in enumerate(sets):
+        if (s.controller, s.overrides) == (chosen.controller, chosen.overrides):
+            sets[i] = dataclasses.replace(s, label=f"{chosen_label} = {s.label}")
+            return [sets.pop(i), *sets]
+    return [chosen, *sets]
+
+
+# -- the controller chosen per world ----------------------------------------------------------
+
+
+class SelectParams(NamedTuple):
+    """Per world: which controller runs (index into :data:`CONTROLLERS`) and the parameters."""
+
+    which: Any
+    hierarchical: Any
+    spring_damper: Any
+
+
+def select_controller():
+    """``(controller, step_with_info)`` running the controller named by ``params.which``.
+
+    All three step every period (their cost is small beside the physics); the one chosen drives
+    the ankles.  ``info`` is the hierarchy's, zero in worlds that do not run it.
+    """
+    import jax.numpy as jnp
+
+    from bhr6p_jax.control import registry
+    from bhr6p_jax.control.base import Controller
+
+    hier, _, hier_info = registry.make("hierarchical")
+    sd, _, _ = registry.make("spring_damper")
+    pos, _, _ = registry.make("position")
+
+    def init(p: SelectParams):
+        return (hier.init(p.hierarchical), sd.init(p.spring_damper), pos.init(()))
+
+    def step_with_info(p: SelectParams, state, obs, dt_s):
+        a_h, s_h, info = hier_info(p.hierarchical, state[0], obs, dt_s)
+        a_s, s_s = sd.step(p.spring_damper, state[1], obs, dt_s)
+        a_p, s_p = pos.step((), state[2], obs, dt_s)
+        adj = jnp.where(p.which == 0, a_h, jnp.where(p.which == 1, a_s, a_p))
+        info = {k: jnp.where(p.which == 0, v, jnp.zeros_like(v)) for k, v in info.items()}
+        return adj, (s_h, s_s, s_p), info
+
+    def step(p, state, obs, dt_s):
+        adj, state, _ = step_with_info(p, state, obs, dt_s)
+        return adj, state
+
+    return Controller(init=init, step=step), step_with_info
+
+
+def _set_params(s: ParamSet):
+    from bhr6p_jax.control import params as params_lib
+    from bhr6p_jax.control import registry
+
+    _, hier_p, _ = registry.make("hierarchical")
+    _, sd_p, _ = registry.make("spring_damper")
+    if s.overrides:
+        hier_p = params_lib.replace_dotted(hier_p, s.overrides_dict)
+    import jax
+
+    to_np = lambda t: jax.tree.map(lambda x: np.asarray(x, np.float32), t)
+    return SelectParams(np.int32(CONTROLLERS.index(s.controller)), to_np(hier_p), to_np(sd_p))
+
+
+# -- the terrain of the envelope --------------------------------------------------------------
+
+HFIELD_RESOLUTION_M = 0.02
+"""Grid of the envelope's heightfield: a stair's riser is one cell wide (a steep face)."""
+HFIELD_WIDTH_M = 2.0
+HFIELD_BACK_M = 1.0
+"""The heightfield starts this far behind x = 0 (the robot starts on its flat part)."""
+HFIELD_BASE_M = 0.1
+FLOOR_BELOW_M = 1.0
+"""The floor plane lies this far below the heightfield's lowest point, to catch a fall."""
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """The compiled structure shared by every world: one heightfield, data per world.
+
+    Stairs and plates are the courses of :mod:`bhr6p_jax.terrain.course`, sampled on the grid
+    (exact for plates, whose faces are planes; a riser becomes a face one cell wide); rough
+    ground is :mod:`bhr6p_jax.terrain.rough`'s wave field on the same grid.  One collision
+    function (sphere-heightfield) serves every kind, which keeps the program small.
+    """
+
+    model: Any  # mujoco.MjModel
+    length_m: float
+    z_low_m: float  # height of normalized elevation 0
+    z_range_m: float  # height span of normalized elevation 0..1
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows along y, columns along x)."""
+        return (int(round(HFIELD_WIDTH_M / HFIELD_RESOLUTION_M)) + 1,
+                int(round(self.length_m / HFIELD_RESOLUTION_M)) + 1)
+
+    def grid(self) -> tuple[np.ndarray, np.ndarray]:
+        rows, cols = self.shape
+        return (-HFIELD_BACK_M + np.linspace(0.0, self.length_m, cols),
+                np.linspace(-0.5 * HFIELD_WIDTH_M, 0.5 * HFIELD_WIDTH_M, rows))
+
+
+def _spec(base: dict, **fields):
+    from bhr6p_jax import terrain
+
+    return terrain.parse_spec({**base, **fields}, where="envelope terrain")
+
+
+def _axis(name: str) -> Axis:
+    return AXES[AXIS_NAMES.index(name)]
+
+
+def envelope_terrain(seconds: float) -> Terrain:
+    """The robot on a heightfield long enough for ``seconds`` at the fastest speed tested."""
+    import mujoco
+
+    from bhr6p_jax.robot import constants as rc
+    from bhr6p_jax.terrain import build
+
+    length = min(200.0, math.ceil(_axis("speed_kmh").hard / 3.6 * seconds + LENGTH_MARGIN_M))
+    pitch = math.radians(max(_axis("slope_pitch_deg").hard, ROLL_AXIS_PITCH_DEG))
+    z_high = max(_axis("stair_height_m").hard,
+                 math.tan(pitch) * length + math.tan(math.radians(_axis("slope_roll_deg").hard)) * HFIELD_WIDTH_M)
+    z_low = -_axis("rough_amplitude_m").hard
+    t = Terrain(None, float(length), z_low, z_high - z_low)
+    rows, cols = t.shape
+    s = mujoco.MjSpec.from_file(str(rc.model_path()))
+    s.geom("floor").pos = [0.0, 0.0, z_low - FLOOR_BELOW_M]
+    s.add_hfield(name=build.HFIELD, size=[0.5 * length, 0.5 * HFIELD_WIDTH_M, t.z_range_m, HFIELD_BASE_M],
+                 nrow=rows, ncol=cols, userdata=[0.0] * (rows * cols))
+    body = s.worldbody.add_body(name=build.TERRAIN_BODY)
+    body.add_geom(name=build.HFIELD, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=build.HFIELD,
+                  pos=[-HFIELD_BACK_M + 0.5 * length, 0.0, z_low], rgba=[0.52, 0.5, 0.47, 1.0],
+                  contype=0, conaffinity=1, group=0)
+    n_soles = int(np.asarray(rc.SOLE_GEOM_IDS).size)
+    s.add_numeric(name="max_contact_points", data=[float(n_soles * build.CONTACTS_PER_SOLE["rough"])])
+    m = s.compile()
+    m.hfield_data[:] = -z_low / t.z_range_m
+    return dataclasses.replace(t, model=m)
+
+
+def course_heights(pieces, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Heights (worlds, rows, cols) of courses of boxes on the grid ``x`` (cols,), ``y`` (rows,)."""
+    xi = x[None, None, :] + y[None, :, None] * pieces.tan_skew[:, None, None]  # (w, rows, cols)
+    z = np.zeros(xi.shape)
+    for i in range(pieces.xi0.shape[1]):
+        xi0, xi1 = pieces.xi0[:, i, None, None], pieces.xi1[:, i, None, None]
+        z0, z1 = pieces.z0[:, i, None, None], pieces.z1[:, i, None, None]
+        inside = pieces.active[:, i, None, None] & (xi >= xi0) & (xi < xi1)
+        z = np.where(inside, z0 + (xi - xi0) / np.maximum(xi1 - xi0, 1e-9) * (z1 - z0), z)
+    return z
+
+
+def _level_heights(t: Terrain, axis: str, level: float, n: int, key) -> np.ndarray:
+    """Terrain heights (n, rows, cols) of ``n`` worlds of one axis at one level (m)."""
+    from bhr6p_jax.terrain import course, rough
+
+    draws = course.Draws(key, n)
+    x, y = t.grid()
+    if axis == "rough_amplitude_m":
+        p = _spec(ROUGH, amplitude_m=float(level), length_m=t.length_m, width_m=HFIELD_WIDTH_M,
+                  resolution_m=HFIELD_RESOLUTION_M).params
+        elevation, _ = rough.sample(p, draws)
+        heights = (elevation.astype(np.float64) - 0.5) * rough.elevation_scale(p)
+        return heights.reshape(n, y.size, x.size)
+    if axis == "stair_height_m":
+        pieces, _ = course.stairs(_spec(STAIR, height_m=float(level)).params, draws)
+    elif axis == "slope_pitch_deg":
+        pieces, _ = course.slope(_spec(SLOPE, alpha_deg=float(level), beta_deg=0.0).params, draws)
+    elif axis == "slope_roll_deg":
+        pieces, _ = course.slope(_spec(SLOPE, alpha_deg=ROLL_AXIS_PITCH_DEG, beta_deg=float(level)).params,
+                                 draws)
+    else:  # speed: flat ground
+        return np.zeros((n, y.size, x.size))
+    return course_heights(pieces, x, y)
+
+
+def hfield_data(t: Terrain, heights_m: np.ndarray) -> np.ndarray:
+    """MuJoCo's normalized elevation (worlds, rows * cols) of heights (worlds, rows, cols)."""
+    data = (heights_m - t.z_low_m) / t.z_range_m
+    return np.clip(data, 0.0, 1.0).astype(np.float32).reshape(heights_m.shape[0], -1)
+
+
+def world_model(t: Terrain, data: np.ndarray):
+    """A copy of the envelope's C model with one world's heightfield (for rendering)."""
+    import copy
+
+    m = copy.copy(t.model)
+    m.hfield_data[:] = data
+    return m
+
+
+# -- the search -------------------------------------------------------------------------------
+
+
+@dataclass
+class Round:
+    """One batched rollout: per world its set, axis, level and outcome."""
+
+    set_idx: np.ndarray
+    axis_idx: np.ndarray
+    level: np.ndarray
+    metrics: dict
+    traces: dict
+    hfield_data: np.ndarray  # (worlds, rows * cols) each world's terrain
+
+
+@dataclass
+class EnvelopeResult:
+    sets: list[ParamSet]
+    axes: tuple[Axis, ...]
+    options: Options
+    nominal_speed_kmh: float
+    rounds: list[Round]
+    terrain: Terrain
+    compile_s: float
+    run_s: float
+    table: list[dict] = field(default_factory=list)  # per (set, axis): levels, rates, edge
+
+    def worlds(self) -> dict[str, np.ndarray]:
+        """Every world of every round, concatenated: set, axis, level, round, metrics."""
+        out = {
+            "set_idx": np.concatenate([r.set_idx for r in self.rounds]),
+            "axis_idx": np.concatenate([r.axis_idx for r in self.rounds]),
+            "level": np.concatenate([r.level for r in self.rounds]),
+            "round": np.concatenate([np.full(r.level.size, i) for i, r in enumerate(self.rounds)]),
+        }
+        for k in self.rounds[0].metrics:
+            out[k] = np.concatenate([r.metrics[k] for r in self.rounds])
+        return out
+
+
+def success(metrics: Mapping[str, np.ndarray]) -> np.ndarray:
+    return ~np.asarray(metrics["fallen"], bool) & ~np.asarray(metrics["diverged"], bool)
+
+
+def edge(levels: np.ndarray, ok: np.ndarray, rate: float = SUCCESS_RATE) -> dict:
+    """The envelope's edge from tested (level, survived) pairs.
+
+    Returns ``edge`` (the largest level that passes with every easier tested level; None if the
+    easiest fails), ``first_fail`` (the easiest failing level above it; None if none failed),
+    and per distinct level its worlds and survivors.
+    """
+    levels = np.asarray(levels, np.float64)
+    ok = np.asarray(ok, bool)
+    uniq = np.unique(levels)
+    n = np.array([np.sum(levels == u) for u in uniq])
+    k = np.array([np.sum(ok[levels == u]) for u in uniq])
+    passes = k >= rate * n - 1e-9
+    failing = np.nonzero(~passes)[0]
+    last = int(failing[0]) if failing.size else uniq.size
+    return {
+        "edge": float(uniq[last - 1]) if last > 0 else None,
+        "first_fail": float(uniq[last]) if last < uniq.size else None,
+        "levels": uniq.tolist(),
+        "worlds": n.tolist(),
+        "survived": k.tolist(),
+    }
+
+
+def _next_levels(axis: Axis, found: dict, n_levels: int) -> np.ndarray:
+    lo, hi = found["edge"], found["first_fail"]
+    if hi is None:  # nothing failed: more worlds at the hardest levels
+        return np.resize(np.asarray(found["levels"][-n_levels:], np.float64), n_levels)
+    if lo is None:  # the easiest level failed: more worlds from it to the first failure
+        return np.linspace(axis.easy, hi, n_levels)
+    return lo + (hi - lo) * np.arange(1, n_levels + 1) / (n_levels + 1)
+
+
+_COMPILED: dict = {}
+
+
+def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress: bool = True) -> EnvelopeResult:
+    """Search every axis for every parameter set (see the module docstring)."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from bhr6p_jax import progress
+    from bhr6p_jax.planning import make_plan
+    from bhr6p_jax.sim import engine, runner
+
+    options.validate()
+    nominal = float(gait.speed_kmh)
+    t = envelope_terrain(options.seconds)
+    per_round = options.levels * options.worlds
+    n_worlds = len(sets) * len(AXES) * per_round
+    set_params = [_set_params(s) for s in sets]
+
+    ecfg = engine.EngineConfig(control_dt_s=gait.control_dt_s, walk_start_s=runner.walk_start_s(gait),
+                               trace_every=runner.DEFAULT_TRACE_EVERY)
+    controller, step_info = select_controller()
+    mjx_model = mjx.put_model(t.model)
+    in_axes = jax.tree.map(lambda _: None, mjx_model).tree_replace({"hfield_data": 0})
+    plans: dict[float, Any] = {}
+
+    def plan_for(speed):
+        if speed not in plans:
+            p = make_plan(gait, options.seconds, speed_kmh=speed)
+            plans[speed] = (jax.tree.map(np.asarray, p), np.asarray(engine.initial_qpos(t.model, p)))
+        return plans[speed]
+
+    chunk = options.chunk_worlds
+    cache_key = (chunk, options.seconds, dataclasses.replace(gait, speed_kmh=0.0), t.length_m)
+    levels = {(si, ai): np.linspace(a.easy, a.hard, options.levels) for si in range(len(sets))
+              for ai, a in enumerate(AXES)}
+    base_key = jax.random.fold_in(jax.random.PRNGKey(options.seed), 7)
+    rounds: list[Round] = []
+    compile_s = run_s = 0.0
+    for r in range(options.rounds):
+        set_idx, axis_idx, level, rep_id = [], [], [], []
+        data = np.empty((n_worlds, t.model.hfield_data.size), np.float32)
+        drawn: dict = {}  # one terrain draw per (axis, level), shared by every set testing it
+        for (si, ai), lv in levels.items():
+            for v in lv:
+                key = (ai, float(v))
+                if key not in drawn:
+                    k = jax.random.fold_in(jax.random.fold_in(base_key, r), len(drawn))
+                    heights = _level_heights(t, AXES[ai].name, key[1], options.worlds, k)
+                    drawn[key] = (len(drawn), hfield_data(t, heights))
+                draw_id, worlds = drawn[key]
+                for rep in range(options.worlds):
+                    data[len(level)] = worlds[rep]
+                    set_idx.append(si)
+                    axis_idx.append(ai)
+                    level.append(key[1])
+                    rep_id.append(draw_id * options.worlds + rep)
+        set_idx, axis_idx, level = np.array(set_idx), np.array(axis_idx), np.array(level)
+        speeds = np.where(axis_idx == AXIS_NAMES.index("speed_kmh"), level, nominal)
+        world_plans = [plan_for(float(s)) for s in speeds]
+        plan_b = jax.tree.map(lambda *x: np.stack(x), *[p for p, _ in world_plans])
+        qpos = np.stack([q for _, q in world_plans])[:, None]
+        round_key = jax.random.fold_in(base_key, 100 + r)
+        keys = np.asarray(jax.vmap(lambda i: jax.random.fold_in(round_key, i))(jnp.asarray(rep_id)))[:, None]
+        inits = engine.WorldInit(qpos=qpos, key=keys, terrain=())
+        params = jax.tree.map(lambda *x: np.stack(x)[set_idx][:, None], *set_params)
+        world_args = (data[:, None], plan_b, params, inits)
+
+        def chunk_args(lo):
+            # The last chunk is padded with its last world: every chunk has the compiled shape.
+            take = np.minimum(np.arange(lo, lo + chunk), n_worlds - 1)
+            d, plan_c, params_c, inits_c = jax.tree.map(lambda x: np.asarray(x)[take], world_args)
+            return mjx_model.tree_replace({"hfield_data": jnp.asarray(d)}), plan_c, params_c, inits_c
+
+        if cache_key not in _COMPILED:
+            inner = engine.make_rollout(t.model, controller, ecfg, model_in_axes=in_axes, step_with_info=step_info)
+            outer = jax.jit(jax.vmap(inner, in_axes=(in_axes, 0, 0, 0)))
+            with progress.phase(f"compiling the envelope's rollout ({chunk} worlds x {options.seconds:g} s)",
+                                show_progress) as c:
+                _COMPILED[cache_key] = outer.lower(*chunk_args(0)).compile()
+            compile_s += c["seconds"]
+        outs = []
+        with progress.phase(f"envelope round {r + 1} of {options.rounds} ({n_worlds} worlds in "
+                            f"{-(-n_worlds // chunk)} chunks)", show_progress) as c:
+            for lo in range(0, n_worlds, chunk):
+                out = jax.block_until_ready(_COMPILED[cache_key](*chunk_args(lo)))
+                outs.append(jax.tree.map(lambda x: np.asarray(x)[:, 0], out))
+        run_s += c["seconds"]
+        metrics = {k: np.concatenate([o.metrics._asdict()[k] for o in outs])[:n_worlds] for k in outs[0].metrics._fields}
+        traces = {k: np.concatenate([o.traces[k] for o in outs])[:n_worlds] for k in outs[0].traces}
+        rounds.append(Round(set_idx, axis_idx, level, metrics, traces, data))
+        if r + 1 < options.rounds:
+            for (si, ai) in levels:
+                found = _found(rounds, si, ai)
+                levels[(si, ai)] = _next_levels(AXES[ai], found, options.levels)
+    res = EnvelopeResult(sets, AXES, options, nominal, rounds, t, compile_s, run_s)
+    res.table = [dict(set=s.label, axis=a.name, **_found(rounds, si, ai))
+                 for si, s in enumerate(sets) for ai, a in enumerate(AXES)]
+    return res
+
+
+def _found(rounds: list[Round], si: int, ai: int) -> dict:
+    lv, ok = [], []
+    for r in rounds:
+        sel = (r.set_idx == si) & (r.axis_idx == ai)
+        lv.append(r.level[sel])
+        ok.append(success(r.metrics)[sel])
+    return edge(np.concatenate(lv), np.concatenate(ok))
