@@ -79,6 +79,20 @@ def _add_tune(sub):
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
+def _add_report(sub):
+    p = sub.add_parser("report", help="one HTML report (figures embedded) of a rollout, sweep, tune or reproduce folder")
+    p.add_argument("results", type=Path, help="results folder (of bhr6p rollout --out, sweep, reproduce, or a tuning)")
+    p.add_argument("--out", type=Path, help="HTML file (default RESULTS/report.html); PNGs and report.json beside it")
+    p.add_argument("--envelope-levels", type=int, help="difficulty levels per axis and search round (default 4)")
+    p.add_argument("--envelope-worlds", type=int, help="worlds per difficulty level and round (default 1)")
+    p.add_argument("--envelope-rounds", type=int, help="rounds of the search for the envelope's edge (default 2)")
+    p.add_argument("--envelope-seconds", type=float, help="simulated seconds per envelope world (default 3)")
+    p.add_argument("--no-envelope", action="store_true", help="skip the robustness envelope (no simulation)")
+    p.add_argument("--no-snapshots", action="store_true", help="skip the rendered snapshots")
+    p.add_argument("--json", action="store_true", help="print the report's JSON summary on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
 def build_parser():
     parser = _Parser(prog="bhr6p", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -87,6 +101,7 @@ def build_parser():
     _add_params(sub)
     _add_sweep(sub)
     _add_tune(sub)
+    _add_report(sub)
     return parser
 
 
@@ -260,8 +275,24 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    import dataclasses
+
+    from bhr6p_jax.report import envelope, make
+
+    search = {k: getattr(args, f"envelope_{k}") for k in ("levels", "worlds", "rounds", "seconds")}
+    search = dataclasses.replace(envelope.Options(), **{k: v for k, v in search.items() if v is not None})
+    opts = make.Options(envelope=not args.no_envelope, snapshots=not args.no_snapshots, search=search)
+    data = make.build(args.results, args.out, opts, show_progress=not args.quiet)
+    if args.json:
+        print(json.dumps(data))
+    else:
+        print(make.format_summary(data))
+    return 0
+
+
 COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params, "sweep": _cmd_sweep,
-            "tune": _cmd_tune}
+            "tune": _cmd_tune, "report": _cmd_report}
 
 
 def _report_failure(err: BaseException) -> int:
