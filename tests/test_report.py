@@ -1,0 +1,274 @@
+"""bhr6p report: reports of a real tiny rollout, a real tiny sweep (with a small robustness
+envelope), a tuning folder and a reproduce folder; every page opened in headless Chromium, which
+must load every image without a script or console error; bad input gets one error line.
+
+Everything runs in this process.  The rollout and the sweep have the shapes that
+tests/test_sim.py and tests/test_sweep.py compile (the sweep's compiled program stays in memory
+for test_sweep.py, the rollout's is shared through JAX's persistent cache); the envelope is one
+compiled program of one chunk.  Without Chromium the page checks skip, unless BHR6P_REQUIRE_CHROMIUM=1
+(as in CI), where they fail; BHR6P_REQUIRE_RENDERING=1 makes the snapshots mandatory too.
+"""
+import contextlib
+import io
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from bhr6p_jax import cli
+from bhr6p_jax.report import analysis, envelope
+
+ENVELOPE = ["--envelope-levels", "2", "--envelope-worlds", "1", "--envelope-rounds", "1", "--envelope-seconds", "1"]
+SWEEP = {  # tests/test_sweep.py's TINY sweep
+    "parameters": {
+        "holding.z.k1": {"low": 5.0e5, "high": 8.0e6, "scale": "log"},
+        "compliance.z.k1": {"low": 1.0e7, "high": 1.0e8},
+    },
+    "method": "sobol",
+    "candidates": 3,
+    "worlds": 2,
+    "seconds": 0.5,
+    "seed": 0,
+    "terrain": "flat",
+    "speed_kmh": 4.09,
+    "controller": "hierarchical",
+    "chunk_worlds": 5,
+}
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+REQUIRE_CHROMIUM = os.environ.get("BHR6P_REQUIRE_CHROMIUM") == "1"
+REQUIRE_RENDERING = os.environ.get("BHR6P_REQUIRE_RENDERING") == "1"
+
+
+def _main(*args) -> str:
+    """``bhr6p ARGS`` in this process (compiled programs stay in memory for later tests): stdout."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = cli.main([str(a) for a in args])
+    assert rc == 0, f"bhr6p {' '.join(map(str, args))} exited {rc}"
+    return out.getvalue()
+
+
+@pytest.fixture(scope="module")
+def rollout(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rollout") / "run"
+    _main("rollout", "--controller", "position", "--batch", "2", "--seconds", "1", "--json", "--quiet", "--out", out)
+    data = json.loads(_main("report", out, "--no-envelope", "--json", "--quiet"))
+    return out, data
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    path = root / "tiny.yaml"
+    path.write_text(yaml.safe_dump(SWEEP, sort_keys=False))
+    out = root / "out"
+    _main("sweep", path, "--out", out, "--quiet")
+    html = root / "pages" / "tiny.html"
+    data = json.loads(_main("report", out, "--out", html, "--json", "--quiet", *ENVELOPE))
+    return out, html, data
+
+
+def test_sweep_report(sweep):
+    out, html, data = sweep
+    assert data == json.loads(html.with_suffix(".json").read_text())
+    assert data["kind"] == "sweep" and data["summary"]["candidates"] == SWEEP["candidates"]
+    for name in data["figures"]:
+        assert (html.parent / name).is_file()
+    for name in ("envelope", "sensitivity", "pareto", "impact_peaks", "falls", "traces_typical", "traces_worst"):
+        assert f"tiny_{name}.png" in data["figures"]
+    env = data["envelope"]
+    labels = [s["label"] for s in env["sets"]]
+    assert labels == ["best (sweep)", "paper", "spring_damper", "position"]
+    assert len(env["table"]) == len(labels) * len(envelope.AXES)
+    axes = {a.name: a for a in envelope.AXES}
+    for row in env["table"]:
+        a = axes[row["axis"]]
+        assert row["levels"] == [a.easy, a.hard] and row["worlds"] == [1, 1]
+        if row["edge"] is not None:
+            assert row["edge"] in row["levels"]
+    assert [s["parameter"] for s in data["sensitivity"]] == list(SWEEP["parameters"])
+    assert data["pareto"] and all(p["fall_rate"] >= 0.0 for p in data["pareto"])
+    assert {"typical", "worst"} <= set(data["traces"])
+    page = html.read_text()
+    assert page.count('src="data:image/png;base64,') == len(data["figures"])
+    if data["snapshots"]["rendered"]:
+        assert "tiny_snapshots.png" in data["figures"]
+    else:
+        assert not REQUIRE_RENDERING, data["snapshots"]["reason"]
+        assert "snapshots not rendered: " in page and data["snapshots"]["reason"] in " ".join(data["notes"])
+
+
+def test_rollout_report(rollout):
+    out, data = rollout
+    summary = json.loads((out / "summary.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert data["kind"] == "rollout" and data["summary"] == summary
+    weight = summary["impact_peak_n"]["max"] / summary["impact_peak_body_weights"]["max"]
+    peaks = data["impact_peak_body_weights"]["rollout (position on flat)"]
+    assert peaks["count"] == 2
+    assert peaks["max"] == pytest.approx(max(metrics["impact_peak_n"]) / weight, rel=1e-6)
+    assert data["envelope"] is None
+    assert "the robustness envelope was skipped (--no-envelope)" in data["notes"]
+    assert data["traces"]["worst"]["world"] in (0, 1)
+    assert (out / "report.html").is_file() and (out / "report.json").is_file()
+
+
+def _tune_folder(root: Path, iteration=True) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    head = ("iteration," if iteration else "") + "loss,impact_p95_bw,step_size,comment"
+    rows = [f"{i}," * iteration + f"{3.0 - 0.2 * i},{1.8 - 0.05 * i},{0.1 / (i + 1)},step {i}" for i in range(5)]
+    (root / "learning_curve.csv").write_text("\n".join([head, *rows]) + "\n")
+    (root / "summary.json").write_text(json.dumps({"iterations": 5, "loss": 2.2}))
+    (root / "tuned.yaml").write_text("controller:\n  holding.z.k1: 3.0e+6\n")
+    return root
+
+
+def test_tune_report_plots_every_numeric_column(tmp_path, capsys):
+    folder = _tune_folder(tmp_path / "tune")
+    assert cli.main(["report", str(folder), "--no-envelope", "--json", "--quiet"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["kind"] == "tune" and data["figures"] == ["report_learning_curves.png"]
+    curve = data["learning_curve"]
+    assert curve["x"] == "iteration" and curve["points"] == 5
+    assert list(curve["columns"]) == ["loss", "impact_p95_bw", "step_size"]
+    assert curve["columns"]["loss"]["last"] == pytest.approx(2.2)
+    # Without an iteration column the rows are plotted in order, with a note.
+    folder = _tune_folder(tmp_path / "tune2", iteration=False)
+    assert cli.main(["report", str(folder), "--no-envelope", "--json", "--quiet"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["learning_curve"]["x"] == "row"
+    assert any("no iteration column" in n for n in data["notes"])
+
+
+def test_reproduce_report_embeds_its_figures(tmp_path, capsys):
+    out = tmp_path / "reproduce"
+    assert cli.main(["reproduce", "fig9", "--out", str(out), "--quiet", "--json"]) == 0
+    capsys.readouterr()
+    assert cli.main(["report", str(out), "--no-envelope", "--quiet"]) == 0
+    page = (out / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') == 1 and 'alt="fig9.png"' in page
+
+
+def _bad_sweep(tmp_path: Path, csv: str) -> Path:
+    d = tmp_path / "sweep"
+    d.mkdir()
+    (d / "sweep.yaml").write_text(yaml.safe_dump(SWEEP))
+    (d / "results.csv").write_text(csv)
+    return d
+
+
+@pytest.mark.parametrize("case, message", [
+    ("missing", "results folder not found"),
+    ("unknown", "not a rollout, sweep, tune or reproduce results folder"),
+    ("ragged_csv", "results.csv: line 2 has 3 fields"),
+    ("text_in_csv", "results.csv: line 2, column score: not a number"),
+    ("bad_curve", "learning_curve.csv: line 3 has 1 field"),
+    ("bad_json", "summary.json: not valid JSON"),
+    ("bad_out", "--out: expected a file name ending in .html"),
+    ("bad_levels", "envelope levels: 1 is outside"),
+])
+def test_bad_input_is_one_error_line(tmp_path, capsys, case, message):
+    head = "candidate,holding.z.k1,fall_rate,diverged,impact_peak_bw_p95,score,feasible\n"
+    args = []
+    if case == "missing":
+        folder = tmp_path / "nothing"
+    elif case == "unknown":
+        folder = tmp_path
+        (tmp_path / "notes.txt").write_text("hello")
+    elif case == "ragged_csv":
+        folder = _bad_sweep(tmp_path, "candidate,fall_rate\n0,0.1,3\n")
+    elif case == "text_in_csv":
+        folder = _bad_sweep(tmp_path, head + "0,1e6,0.0,0.0,1.2,abc,true\n")
+    elif case == "bad_curve":
+        folder = tmp_path
+        (tmp_path / "learning_curve.csv").write_text("iteration,loss\n0,1.0\n1\n")
+    elif case == "bad_json":
+        folder = tmp_path
+        (tmp_path / "metrics.json").write_text("{}")
+        (tmp_path / "summary.json").write_text("{not json")
+    elif case == "bad_out":
+        folder = _tune_folder(tmp_path / "tune")
+        args = ["--out", str(tmp_path / "report.txt")]
+    else:
+        folder = _tune_folder(tmp_path / "tune")
+        args = ["--envelope-levels", "1"]
+    assert cli.main(["report", str(folder), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and message in err, err
+
+
+# -- pure reductions ---------------------------------------------------------------------------
+
+
+def test_envelope_edge_is_the_last_level_passing_with_every_easier_one():
+    levels = np.array([0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0])
+    ok = np.array([1, 1, 1, 1, 1, 0, 1, 1], bool)  # 2.0 fails; 3.0 passing again does not count
+    e = envelope.edge(levels, ok)
+    assert e["edge"] == 1.0 and e["first_fail"] == 2.0 and e["survived"] == [2, 2, 1, 2]
+    assert envelope.edge(levels, np.zeros(8, bool))["edge"] is None
+    e = envelope.edge(levels, np.ones(8, bool))
+    assert e["edge"] == 3.0 and e["first_fail"] is None
+
+
+def test_pareto_front_and_fall_causes():
+    x = np.array([0.0, 0.0, 0.5, 0.2, 1.0])
+    y = np.array([2.0, 1.5, 1.0, 1.6, 0.9])
+    assert analysis.pareto_front(x, y).tolist() == [1, 2, 4]
+    tilt = 0.6
+    quat_fwd = [np.cos(0.4), 0.0, np.sin(0.4), 0.0]  # 0.8 rad about +y: the trunk tips forward
+    quat_left = [np.cos(0.4), -np.sin(0.4), 0.0, 0.0]  # about -x: tips to the left (+y)
+    traces = {"time_s": np.tile([0.0, 0.5, 1.0], (4, 1)),
+              "pelvis_quat": np.array([[[1.0, 0, 0, 0], [1.0, 0, 0, 0], q] for q in
+                                       (quat_fwd, quat_left, [1.0, 0, 0, 0], [1.0, 0, 0, 0])])}
+    metrics = {"fallen": np.array([True, True, True, False]), "diverged": np.array([False, False, False, False]),
+               "fall_time_s": np.array([0.9, 0.9, 0.9, np.inf])}
+    assert analysis.fall_causes(metrics, traces, tilt) == ["forward", "left", "collapse", None]
+
+
+# -- the pages in a browser --------------------------------------------------------------------
+
+PROBE_HEAD = ("<script>window.__errors=[];window.addEventListener('error',function(e){window.__errors.push("
+              "String(e.message||(e.target&&(e.target.alt||e.target.src))||e.type).slice(0,120));},true);"
+              "var __ce=console.error;console.error=function(){window.__errors.push('console.error: '+"
+              "Array.from(arguments).join(' '));__ce.apply(console,arguments);};</script>")
+PROBE_TAIL = ("<script>window.addEventListener('load',function(){var imgs=Array.from(document.images);"
+              "var bad=imgs.filter(function(i){return !(i.complete&&i.naturalWidth>0);}).map(function(i){"
+              "return i.alt;});var o=document.createElement('pre');o.id='__check';o.textContent="
+              "JSON.stringify({images:imgs.length,broken:bad,errors:window.__errors});"
+              "document.body.appendChild(o);});</script>")
+
+
+def _browser_check(page: Path, tmp_path: Path, corrupt: bool = False) -> dict:
+    """Open a copy of ``page`` (with a probe script added) in headless Chromium: images, broken, errors."""
+    if CHROMIUM is None:
+        if REQUIRE_CHROMIUM:
+            pytest.fail("BHR6P_REQUIRE_CHROMIUM=1 but chromium is not installed")
+        pytest.skip("chromium is not installed (Debian: apt-get install chromium)")
+    text = page.read_text()
+    if corrupt:
+        text = text.replace("base64,iVBOR", "base64,AAAAA", 1)
+    text = text.replace("<head>", "<head>" + PROBE_HEAD, 1).replace("</body>", PROBE_TAIL + "</body>", 1)
+    probe = tmp_path / f"probe_{page.stem}.html"
+    probe.write_text(text)
+    res = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom",
+                          "--virtual-time-budget=10000", probe.as_uri()], capture_output=True, text=True, timeout=120)
+    found = re.search(r'<pre id="__check">(.*?)</pre>', res.stdout, re.S)
+    assert found, f"chromium did not run the probe (exit {res.returncode}): {res.stderr[-500:]}"
+    return json.loads(found.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+
+
+def test_pages_load_every_image_without_errors(sweep, rollout, tmp_path):
+    pages = [sweep[1], rollout[0] / "report.html"]
+    for page in pages:
+        check = _browser_check(page, tmp_path)
+        assert check["images"] == page.read_text().count("<img ") > 0
+        assert check["broken"] == [] and check["errors"] == [], (page.name, check)
+    # The probe sees a broken image: the check is not vacuous.
+    bad = _browser_check(pages[1], tmp_path, corrupt=True)
+    assert len(bad["broken"]) == 1
