@@ -223,7 +223,8 @@ class _Report:
             f"A level passes with >= {envelope_lib.SUCCESS_RATE:.0%} of its worlds standing"
             + (" (with fewer than 20 worlds per level: all of them)." if opt.worlds * opt.rounds < 20 else "."))
         self.page.image(path, "robustness envelope",
-                        "Success rate (neither fallen nor diverged) against difficulty; dashed: the envelope's edge.")
+                        "Success rate (neither fallen nor diverged) against difficulty; dashed: the envelope's edge. "
+                        "The curves are offset slightly in y so that coinciding ones stay visible.")
         rows = []
         for ai, a in enumerate(res.axes):
             row = [f"{a.label} [{a.unit}]"]

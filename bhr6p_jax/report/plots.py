@@ -9,6 +9,7 @@ import numpy as np
 
 DPI = 100
 SET_STYLES = ("-o", "--s", "-.^", ":v", "-D", "--x")
+SET_OFFSET = 0.015
 
 
 def _plt():
@@ -44,12 +45,14 @@ def envelope(table: Sequence[dict], axes: Sequence, sets: Sequence[str], path: P
             row = next(r for r in table if r["set"] == label and r["axis"] == axis.name)
             lv = np.asarray(row["levels"])
             sr = np.asarray(row["survived"]) / np.maximum(np.asarray(row["worlds"]), 1)
-            line, = ax.plot(lv, sr, SET_STYLES[i % len(SET_STYLES)], ms=4, lw=1.2, label=label)
+            # A small offset per set keeps coinciding curves visible.
+            shift = (i - 0.5 * (len(sets) - 1)) * SET_OFFSET
+            line, = ax.plot(lv, sr + shift, SET_STYLES[i % len(SET_STYLES)], ms=4, lw=1.2, label=label)
             if row["edge"] is not None:
                 ax.axvline(row["edge"], color=line.get_color(), ls="--", lw=0.8, alpha=0.7)
         ax.axhline(rate, color="0.5", lw=0.6, ls=":")
         ax.set_xlim(axis.easy, axis.hard)
-        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylim(-0.07, 1.07)
         ax.set_xlabel(f"{axis.label} [{axis.unit}]")
         ax.set_ylabel("success rate")
     panels[0].legend(fontsize=7, loc="lower left")
