@@ -231,6 +231,15 @@ def test_pareto_front_and_fall_causes():
     assert analysis.fall_causes(metrics, traces, tilt) == ["forward", "left", "collapse", None]
 
 
+def test_no_offscreen_library_is_a_one_line_reason(monkeypatch):
+    from bhr6p_jax.report import snapshots
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(snapshots.ctypes.util, "find_library", lambda name: None)
+    gl, reason = snapshots.gl_backend()
+    assert gl is None and "\n" not in reason and "apt-get install libosmesa6" in reason
+
+
 # -- the pages in a browser --------------------------------------------------------------------
 
 PROBE_HEAD = ("<script>window.__errors=[];window.addEventListener('error',function(e){window.__errors.push("
