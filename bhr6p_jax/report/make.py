@@ -53,6 +53,7 @@ class _Report:
         self.data: dict[str, Any] = {"kind": f.kind, "folder": str(f.path), "notes": list(f.notes), "figures": []}
         self.page = Page(f"bhr6p report: {f.kind} {f.path.name}")
         self.weight_n = _weight_n()
+        self.after_envelope: list = []  # sections that follow the envelope
 
     def png(self, name: str) -> Path:
         path = self.out.with_name(f"{self.out.stem}_{name}.png")
@@ -105,6 +106,12 @@ class _Report:
         self.page.table(["rank", "candidate", "score", "fall rate", "impact p95 [body weights]", "feasible", *columns],
                         [[i + 1, r["candidate"], r["score"], r["fall_rate"] + r["diverged"], r["impact_peak_bw_p95"],
                           r["feasible"], *(r[c] for c in columns)] for i, r in enumerate(top)])
+        self.data["summary"] = {"candidates": len(rows), "best": dict(top[0]) if top else None, "top": top}
+        self.folder_impacts = {"sweep candidates (p95 of each)": np.array([r["impact_peak_bw_p95"] for r in rows])}
+        self.folder_falls = None
+        self.after_envelope.append(lambda: self._sweep_analysis(rows, columns, params))
+
+    def _sweep_analysis(self, rows, columns, params):
         log = {c: _is_log(params, c) for c in columns}
         sens = []
         for c in columns:
@@ -142,16 +149,10 @@ class _Report:
                   for i in front]
         self.page.table(("candidate", "fall rate", "impact p95 [body weights]"),
                         [(p["candidate"], p["fall_rate"], p["impact_peak_bw_p95"]) for p in pareto])
-        self.data["summary"] = {"candidates": len(rows), "best": {k: top[0][k] for k in top[0]} if top else None,
-                                "top": top}
         self.data["sensitivity"] = sens
         self.data["pareto"] = pareto
-        self.folder_impacts = {"sweep candidates (p95 of each)": impact}
-        self.folder_falls = None
 
     def tune_summary(self):
-        from bhr6p_jax.report import plots
-
         cols = self.f.files["learning_curve"]
         self.page.h2("Tuning")
         summary = self.f.files.get("summary.json")
@@ -161,6 +162,13 @@ class _Report:
         else:
             self.note("summary.json is missing or not a mapping")
         self.data["summary"] = summary if isinstance(summary, dict) else None
+        self.folder_impacts, self.folder_falls = {}, None
+        self.after_envelope.append(lambda: self._learning_curves(cols))
+
+    def _learning_curves(self, cols):
+        from bhr6p_jax.report import plots
+
+        self.page.h2("Learning curves")
         if "iteration" in cols:
             x_name = "iteration"
         else:
@@ -183,7 +191,6 @@ class _Report:
         self.page.table(("column", "first", "last", "min"),
                         [(k, v["first"], v["last"], v["min"]) for k, v in curve.items()])
         self.data["learning_curve"] = {"x": x_name, "points": int(cols[x_name].size), "columns": curve}
-        self.folder_impacts, self.folder_falls = {}, None
 
     def reproduce_summary(self):
         results = self.f.files["results.json"]
@@ -191,11 +198,17 @@ class _Report:
         self.page.table(("experiment", "paper", "ours", "baseline", "reached"),
                         [(k, v.get("paper"), v.get("ours"), v.get("baseline"), v.get("reached"))
                          for k, v in results.items()])
-        for name in self.f.files["pngs"]:
-            self.page.image(self.f.path / name, name, f"{name} from the reproduce folder")
+        self.after_envelope.append(self._reproduce_figures)
         self.data["summary"] = {k: {x: v.get(x) for x in ("paper", "ours", "baseline", "unit", "reached", "values")}
                                 for k, v in results.items()}
         self.folder_impacts, self.folder_falls = {}, None
+
+    def _reproduce_figures(self):
+        self.page.h2("The experiments' figures")
+        for name in self.f.files["pngs"]:
+            self.page.image(self.f.path / name, name, f"{name} from the reproduce folder")
+        if not self.f.files["pngs"]:
+            self.note("the reproduce folder holds no PNG figures")
 
     # -- envelope --------------------------------------------------------------------------------
 
@@ -496,6 +509,8 @@ def build(path: Path, out: Path | None = None, opts: Options = Options(), show_p
     {"rollout": r.rollout_summary, "sweep": r.sweep_summary, "tune": r.tune_summary,
      "reproduce": r.reproduce_summary}[f.kind]()
     r.envelope()
+    for section in r.after_envelope:
+        section()
     r.impacts_and_falls()
     r.traces_and_snapshots()
     r.data["wall_s"] = time.perf_counter() - t0
