@@ -159,6 +159,12 @@ class _Report:
         if isinstance(summary, dict):
             flat = {k: v for k, v in summary.items() if isinstance(v, (int, float, str, bool)) or v is None}
             self.page.table(("quantity", "value"), list(flat.items()))
+            # Entries that are metric sets (held-out before and after, the equal-budget baselines).
+            keys = ("fall_rate", "diverged", "impact_peak_bw_p95", "score")
+            sets = {k: v for k, v in summary.items() if isinstance(v, dict) and any(x in v for x in keys)}
+            if sets:
+                self.page.table(("metrics of", "fall rate", "diverged", "impact p95 [body weights]", "score"),
+                                [(k, *(v.get(x) for x in keys)) for k, v in sets.items()])
         else:
             self.note("summary.json is missing or not a mapping")
         self.data["summary"] = summary if isinstance(summary, dict) else None
