@@ -80,7 +80,10 @@ class Options:
     rounds: int = 2
     seconds: float = 3.0
     seed: int = 0
-    chunk_worlds: int = 40  # worlds per compiled batch (one program for every chunk and round)
+    # Worlds per compiled batch (one program for every chunk and round).  On a 2-core CPU one
+    # batch of 160 worlds of this program never finished (XLA's runtime threads all waiting);
+    # chunks of 40 and 80 ran.
+    chunk_worlds: int = 40
 
     def validate(self):
         from bhr6p_jax.config import ConfigError
