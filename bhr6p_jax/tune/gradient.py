@@ -555,18 +555,11 @@ def _tree_from_json(like, data):
 
 def tuned_config(tune: Tune, leaves: Mapping[str, np.ndarray]) -> dict:
     """A config for ``bhr6p rollout --config``: the tuned parameters on the held-out worlds."""
-    from bhr6p_jax.control.params import BOUNDS
-
-    ctrl = {}
-    for name, value in leaves.items():
-        lo, hi, _ = BOUNDS[name]
-        v = np.clip(np.asarray(value, np.float64), np.asarray(lo, np.float64), np.asarray(hi, np.float64))
-        ctrl[name] = v.tolist()
     return {
         "run": {"controller": tune.controller, "terrain": tune.terrain, "batch": tune.heldout.worlds,
                 "seconds": tune.heldout.seconds, "seed": tune.heldout.seed},
         "gait": {"speed_kmh": tune.speed_kmh},
-        "controller": ctrl,
+        "controller": sweep_lib.controller_section(leaves),
     }
 
 
@@ -605,10 +598,6 @@ def _peak_bytes() -> int | None:
     except Exception:  # noqa: BLE001 - backends without memory statistics (CPU)
         return None
     return int(stats["peak_bytes_in_use"]) if stats and "peak_bytes_in_use" in stats else None
-
-
-def _column_values(tune: Tune, leaves: Mapping[str, np.ndarray]) -> list[float]:
-    return sweep_lib._column_values(tune, leaves)  # same axis layout as a sweep
 
 
 _COMPILED: dict = {}
@@ -686,7 +675,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     before_m = {k: np.asarray(v) for k, v in heldout_before["metrics"].items()}
     if start == 0 and not rows:
         tm = sweep_lib.candidate_metrics(before_m, tune.objective)
-        rows.append({"iteration": 0, **dict(zip(tune.columns, _column_values(tune, numpy_values(tune, z)))),
+        rows.append({"iteration": 0, **dict(zip(tune.columns, sweep_lib._column_values(tune, numpy_values(tune, z)))),
                      "heldout_fall_rate": tm["fall_rate"] + tm["diverged"],
                      "heldout_impact_peak_bw_p95": tm["impact_peak_bw_p95"], "heldout_score": tm["score"]})
 
@@ -724,7 +713,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         leaves = numpy_values(tune, z)
         row = {"iteration": it + 1, "loss": loss, "grad_norm": float(np.linalg.norm(grad)), "finite_worlds": n_ok,
                "dropped_worlds": dropped, "learning_rate": lr}
-        row.update(dict(zip(tune.columns, _column_values(tune, leaves))))
+        row.update(dict(zip(tune.columns, sweep_lib._column_values(tune, leaves))))
         last = it + 1 == tune.iterations
         if (it + 1) % tune.heldout_every == 0 or last:
             last_met, h = heldout_row(leaves)
@@ -775,7 +764,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         rs_met = heldout(best_leaves)
         rs_result = true_metrics(rs_met, tune.objective)
         rs_result["candidates"] = n_cand
-        rs_result["parameters"] = dict(zip(tune.columns, _column_values(tune, best_leaves)))
+        rs_result["parameters"] = dict(zip(tune.columns, sweep_lib._column_values(tune, best_leaves)))
         rs_wall = time.perf_counter() - t_rs
 
     es_result, es_wall = None, None
@@ -846,7 +835,7 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
     result["generations"] = tune.iterations
     result["population"] = pop
     result["worlds_per_candidate"] = per
-    result["parameters"] = dict(zip(tune.columns, _column_values(tune, leaves)))
+    result["parameters"] = dict(zip(tune.columns, sweep_lib._column_values(tune, leaves)))
     return result
 
 

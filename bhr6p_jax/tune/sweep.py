@@ -659,8 +659,8 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def best_config(sweep: Sweep, leaves: Mapping[str, np.ndarray]) -> dict:
-    """A config file (run, gait, controller) that replays the candidate on the sweep's worlds."""
+def controller_section(leaves: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The ``controller`` section of a config file: each leaf as plain numbers, clipped to BOUNDS."""
     from bhr6p_jax.control.params import BOUNDS
 
     ctrl = {}
@@ -668,6 +668,11 @@ def best_config(sweep: Sweep, leaves: Mapping[str, np.ndarray]) -> dict:
         lo, hi, _ = BOUNDS[name]
         v = np.clip(np.asarray(value, np.float64), np.asarray(lo, np.float64), np.asarray(hi, np.float64))
         ctrl[name] = v.tolist()
+    return ctrl
+
+
+def best_config(sweep: Sweep, leaves: Mapping[str, np.ndarray]) -> dict:
+    """A config file (run, gait, controller) that replays the candidate on the sweep's worlds."""
     return {
         "run": {
             "controller": sweep.controller,
@@ -677,7 +682,7 @@ def best_config(sweep: Sweep, leaves: Mapping[str, np.ndarray]) -> dict:
             "seed": sweep.seed,
         },
         "gait": {"speed_kmh": sweep.speed_kmh},
-        "controller": ctrl,
+        "controller": controller_section(leaves),
     }
 
 
