@@ -2,8 +2,13 @@
 
 For each batch: XLA's memory analysis of the compiled program (arguments, outputs, temporaries),
 the bytes per world, and, with ``--run``, the wall time of running the largest batch asked for.
+The bytes per world and the fixed bytes come from a straight line through the two largest
+batches; ``--verify-seconds S`` then compiles the largest batch that line says fits 90 % of the
+device (``--fraction``) and runs it for ``S`` seconds: a world's memory does not grow with the
+horizon, since the scan carries one state per world.  (Above its memory budget ``bhr6p rollout``
+splits a batch into chunks by itself; ``$BHR6P_MEMORY_BUDGET_BYTES`` lowers the budget to see it.)
 
-    python benchmarks/memory_probe.py --batches 16384 65536 --seconds 10 --run
+    python benchmarks/memory_probe.py --batches 16384 65536 --seconds 10 --run --verify-seconds 1
 """
 from __future__ import annotations
 
@@ -24,6 +29,10 @@ def main():
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--terrain", default="flat")
     ap.add_argument("--run", action="store_true", help="run the largest batch once")
+    ap.add_argument("--verify-seconds", type=float, default=0.0,
+                    help="compile and run the estimated largest batch for this many seconds")
+    ap.add_argument("--fraction", type=float, default=0.9, help="share of the device's memory to fill")
+    ap.add_argument("--lock", help="hold this file lock while running on the device (beside other benchmarks)")
     args = ap.parse_args()
     dev = jax.devices()[0]
     stats = {}
@@ -47,19 +56,60 @@ def main():
             row.update(argument_bytes=ma.argument_size_in_bytes, output_bytes=ma.output_size_in_bytes,
                        temp_bytes=ma.temp_size_in_bytes, total_bytes=total, bytes_per_world=total / batch)
             if limit:
-                row["largest_batch_estimate"] = int(0.9 * limit / (total / batch))
+                row["largest_batch_estimate"] = int(args.fraction * limit / (total / batch))
         if args.run and batch == max(args.batches):
-            t0 = time.perf_counter()
-            out = compiled(*fargs)
-            jax.block_until_ready(out)
-            row["run_s"] = time.perf_counter() - t0
-            row["fallen"] = int(out.metrics.fallen.sum())
-            try:
-                row["peak_bytes_in_use"] = (dev.memory_stats() or {}).get("peak_bytes_in_use")
-            except Exception:  # noqa: BLE001
-                pass
+            row.update(_run(compiled, fargs, dev, args.lock))
         rows.append(row)
         print(json.dumps(row), flush=True)
+        del compiled, fargs
+    fit = [r for r in rows if "total_bytes" in r]
+    if len(fit) >= 2 and limit:
+        a, b = sorted(fit, key=lambda r: r["batch"])[-2:]
+        per_world = (b["total_bytes"] - a["total_bytes"]) / (b["batch"] - a["batch"])
+        fixed = b["total_bytes"] - per_world * b["batch"]
+        largest = int((args.fraction * limit - fixed) / per_world) // 1024 * 1024
+        est = {"per_world_bytes": per_world, "fixed_bytes": fixed, "fraction": args.fraction,
+               "largest_batch": largest}
+        print(json.dumps(est), flush=True)
+        if args.verify_seconds > 0 and largest > 0:
+            cfg = config_lib.build({}, {"run.batch": largest, "run.seconds": args.verify_seconds,
+                                        "run.terrain": args.terrain, "gait.speed_kmh": 4.09})
+            fn, fargs, _ = runner.prepare(cfg, info=False)
+            t0 = time.perf_counter()
+            compiled = fn.lower(*fargs).compile()
+            row = {"verify_batch": largest, "seconds": args.verify_seconds, "compile_s": time.perf_counter() - t0}
+            row.update(_run(compiled, fargs, dev, args.lock))
+            print(json.dumps(row), flush=True)
+            del compiled, fargs
+
+
+class _locked:
+    def __init__(self, path):
+        self.path, self.f = path, None
+
+    def __enter__(self):
+        if self.path:
+            import fcntl
+
+            self.f = open(self.path, "w")
+            fcntl.flock(self.f, fcntl.LOCK_EX)
+
+    def __exit__(self, *exc):
+        if self.f is not None:
+            self.f.close()
+
+
+def _run(compiled, fargs, dev, lock) -> dict:
+    with _locked(lock):
+        t0 = time.perf_counter()
+        out = compiled(*fargs)
+        jax.block_until_ready(out)
+        row = {"run_s": time.perf_counter() - t0, "fallen": int(out.metrics.fallen.sum())}
+        try:
+            row["peak_bytes_in_use"] = (dev.memory_stats() or {}).get("peak_bytes_in_use")
+        except Exception:  # noqa: BLE001
+            pass
+    return row
 
 
 if __name__ == "__main__":

@@ -40,6 +40,23 @@ class EngineConfig:
     # stop (jax.lax.stop_gradient on the carried state) between them; 0 = one window.
     window_steps: int = 0
     surrogate: metrics_lib.SurrogateConfig = field(default_factory=metrics_lib.SurrogateConfig)
+    # Sensors in every physics substep, as plain ``mjx.step`` computes them (one step in the
+    # compiled loop).  False computes them in the last substep of each control period only, the
+    # one whose values the controller reads; sensors do not feed back into the physics, so the
+    # results are the same, at the price of a second copy of the step in the program.
+    sensors_every_substep: bool = True
+    scan_unroll: int = 1  # control steps per iteration of the compiled loop (``lax.scan``'s unroll)
+
+    def validate(self) -> "EngineConfig":
+        for name in ("trace_every", "window_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"engine.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.scan_unroll < 1:
+            raise ValueError(f"engine.scan_unroll: must be >= 1, got {self.scan_unroll}")
+        for name in ("joint_noise_rad", "ft_noise_n"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"engine.{name}: must be >= 0, got {getattr(self, name)}")
+        return self
 
 
 class WorldInit(NamedTuple):
@@ -163,8 +180,11 @@ def make_rollout(
     substeps = substeps_for(mj_model, cfg.control_dt_s)
     weight_n = float(rc.ROBOT_WEIGHT_N)
     dt = cfg.control_dt_s
+    unroll = int(cfg.scan_unroll)
 
     def world(m: mjx.Model, plan: Plan, params, init: WorldInit):
+        # Without ``sensors_every_substep`` the substeps before the last skip the sensors.
+        m_quiet = m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
         key_j, key_n = jax.random.split(init.key)
         qpos = init.qpos
         if cfg.joint_noise_rad > 0.0:
@@ -197,10 +217,11 @@ def make_rollout(
                 mpos, mquat = mocap_fn(init.terrain, plan_t.time_s + dt)
                 d_in = d_in.replace(mocap_pos=mpos, mocap_quat=mquat)
 
-            def physics(_, dd):
-                return mjx.step(m, dd)
-
-            d_new = jax.lax.fori_loop(0, substeps, physics, d_in)
+            if cfg.sensors_every_substep:
+                d_new = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(m, dd), d_in)
+            else:
+                d_new = jax.lax.fori_loop(0, substeps - 1, lambda _, dd: mjx.step(m_quiet, dd), d_in)
+                d_new = mjx.step(m, d_new)
             finite = jnp.all(jnp.isfinite(d_new.qpos)) & jnp.all(jnp.isfinite(d_new.qvel))
             # A diverged world keeps its last finite state so it stays cheap and
             # its (frozen) metrics stay finite; it is flagged in the metrics.
@@ -280,7 +301,7 @@ def make_rollout(
                 return d_c, cstate_c, acc_c
 
             def window(carry, xs_window):
-                carry, _ = jax.lax.scan(control_step, truncate(carry), xs_window)
+                carry, _ = jax.lax.scan(control_step, truncate(carry), xs_window, unroll=unroll)
                 return carry, None
 
             carry, _ = jax.lax.scan(window, (d, cstate, acc), xs)
@@ -296,12 +317,12 @@ def make_rollout(
             xs = jax.tree.map(lambda a: a[:n_used].reshape((n_chunks, every) + a.shape[1:]), (plan, ks))
 
             def chunk(carry, xs_chunk):
-                carry, traces = jax.lax.scan(control_step, carry, xs_chunk)
+                carry, traces = jax.lax.scan(control_step, carry, xs_chunk, unroll=unroll)
                 return carry, jax.tree.map(lambda a: a[-1], traces)
 
             (_, _, acc), traces = jax.lax.scan(chunk, (d, cstate, acc), xs)
         else:
-            (_, _, acc), _ = jax.lax.scan(control_step, (d, cstate, acc), (plan, ks))
+            (_, _, acc), _ = jax.lax.scan(control_step, (d, cstate, acc), (plan, ks), unroll=unroll)
             traces = {}
         return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s, cfg.surrogate), traces)
 

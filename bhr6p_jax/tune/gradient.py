@@ -488,33 +488,38 @@ def paired_p95_difference(before: np.ndarray, after: np.ndarray, seed: int = 0) 
 
 
 class _Evaluator:
-    """True metrics of one parameter set on fixed worlds (one compiled program, shipped model)."""
+    """True metrics of one parameter set on fixed worlds (shipped model, all local devices).
+
+    Its program is the sweep's for the same shape (:func:`bhr6p_jax.tune.sweep.compiled_rollout`),
+    so a random search whose chunks have the held-out shape compiles nothing more.
+    """
 
     def __init__(self, tune: Tune, worlds: Worlds, show: bool, label: str):
-        from bhr6p_jax import progress
-        from bhr6p_jax.sim import runner
+        from bhr6p_jax.tune import sweep as sweep_lib
 
         self.tune = tune
-        fn, self.args, _ = runner.prepare(tune.run_config(worlds), info=False)
-        with progress.phase(f"compiling {label} rollout ({worlds.worlds} worlds x {worlds.seconds:g} s)", show):
-            self.compiled = fn.lower(*self._args_for({})).compile()
+        self.worlds = worlds.worlds
+        cfg = tune.run_config(worlds)
+        self.compiled, self.args, self.axes, self.mesh = sweep_lib.compiled_rollout(
+            cfg, show, f"compiling {label} rollout ({worlds.worlds} worlds x {worlds.seconds:g} s)")
 
     def _args_for(self, leaves: Mapping[str, np.ndarray]):
         import jax
 
         from bhr6p_jax.control import params as params_lib
+        from bhr6p_jax.sim import sharding
 
         m, plan, params_b, inits = self.args
         batch = jax.tree.leaves(inits)[0].shape[0]
         upd = {k: np.broadcast_to(np.asarray(v, np.float32), (batch,) + np.shape(v)) for k, v in leaves.items()}
         params = params_lib.replace_dotted(params_b, upd) if upd else params_b
-        return m, plan, jax.tree.map(np.asarray, params), inits
+        return sharding.place((m, plan, jax.tree.map(np.asarray, params), inits), self.axes, self.mesh)
 
     def __call__(self, leaves: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         import jax
 
         out = self.compiled(*self._args_for(leaves))
-        return {k: np.asarray(v) for k, v in jax.block_until_ready(out.metrics)._asdict().items()}
+        return {k: np.asarray(v)[:self.worlds] for k, v in jax.block_until_ready(out.metrics)._asdict().items()}
 
 
 # -- running ---------------------------------------------------------------------------------
@@ -752,12 +757,14 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         t_rs = time.perf_counter()
         n_cand = max(1, tune.iterations)  # same primal physics steps: iterations x train worlds
         # The sweep's worlds come from train.seed (the tuner saw seeds train.seed + i): both
-        # draw from the training distribution, neither from the held-out seed.
+        # draw from the training distribution, neither from the held-out seed.  With the
+        # held-out horizon, chunks of the held-out size reuse the held-out program.
+        same = tune.train.seconds == tune.heldout.seconds
         rs = sweep_lib.Sweep(
             axes=tune.axes, method="random", candidates=n_cand, worlds=tune.train.worlds,
             seconds=tune.train.seconds, seed=tune.train.seed, terrain=tune.terrain,
             speed_kmh=tune.speed_kmh, controller=tune.controller, objective=tune.objective,
-            chunk_worlds=tune.train.worlds, out=str(out / "random_search"),
+            chunk_worlds=tune.heldout.worlds if same else tune.train.worlds, out=str(out / "random_search"),
         )
         res = sweep_lib.run(rs, resume=not overwrite, overwrite=overwrite, show_progress=show_progress)
         best_leaves = sweep_lib.candidates(rs)[res.best["candidate"]] if res.best else defaults

@@ -790,6 +790,31 @@ def _compiled(key, fn, args, show: bool, label: str):
     return _COMPILED[key]
 
 
+def program_key(cfg, worlds: int, mesh):
+    """What a compiled rollout of ``worlds`` worlds depends on (the worlds themselves do not)."""
+    from bhr6p_jax.sim import runner
+
+    spec = runner.terrain_spec(cfg.run.terrain)
+    return (spec, cfg.run.controller, float(cfg.run.seconds), cfg.gait, cfg.engine, worlds, mesh)
+
+
+def compiled_rollout(cfg, show: bool, label: str):
+    """``(program, args, axes, mesh)``: ``cfg``'s worlds, padded to the local devices, and the
+    program compiled for them, shared with sweep chunks of that many worlds.
+
+    ``args`` are not placed; pass them through :func:`bhr6p_jax.sim.sharding.place`.
+    """
+    from bhr6p_jax.sim import runner, sharding
+
+    mesh = sharding.local_mesh()
+    fn, base_args, _, axes = runner.prepare_sharded(cfg, info=False, mesh=mesh)
+    n = cfg.run.batch
+    size = sharding.padded(n, mesh.size)
+    args = sharding.select(base_args, axes, sharding.padded_index(n, size))
+    program = _compiled(program_key(cfg, size, mesh), fn, sharding.place(args, axes, mesh), show, label)
+    return program, args, axes, mesh
+
+
 def _chunk_args(base_args, batched: tuple[str, ...], cands: list[dict[str, np.ndarray]], cand_idx, world_idx):
     """The rollout's arguments for one chunk: worlds ``world_idx`` with candidates ``cand_idx``."""
     import jax
@@ -873,7 +898,7 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
             return sharding.place(_chunk_args(base_args, batched, cands, *layout[c][:2]), axes, mesh)
 
         first = chunk_args(todo[0])
-        key = (spec, sweep.controller, sweep.seconds, cfg.gait, cfg.engine, chunk_worlds, mesh)
+        key = program_key(cfg, chunk_worlds, mesh)
         tc = time.perf_counter()
         on = f" on {mesh.size} devices" if mesh.size > 1 else ""
         compiled = _compiled(key, fn, first, show_progress,

@@ -1,8 +1,9 @@
 # Lower the impact at touchdown on flat ground at 4.09 km/h without more falls: four DSD springs
 # and dampers of Holding (swing leg) and Compliance (support leg), tuned by forward-mode
-# gradients on 256 fresh worlds of 2 s per iteration (the stand and the first three
-# touchdowns), validated on 1024 held-out worlds of 6 s.  Sized for a GPU; on two CPU cores
-# use configs/tune/quick.yaml.
+# gradients on 256 fresh worlds of 6 s per iteration (the stand and about 13 touchdowns, the
+# horizon the held-out worlds are judged on), validated on 1024 held-out worlds of 6 s.  The
+# equal-budget random search runs in chunks of the held-out size, so it reuses that program.
+# Sized for a GPU; on two CPU cores use configs/tune/quick.yaml.
 #
 #   bhr6p tune configs/tune/impact.yaml
 parameters:
@@ -12,8 +13,8 @@ parameters:
   compliance.z.d1: {}
 terrain: flat
 speed_kmh: 4.09
-iterations: 24
-train: {worlds: 256, seconds: 2.0, seed: 100}
+iterations: 16
+train: {worlds: 256, seconds: 6.0, seed: 100}
 heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
 heldout_every: 8
 gradient: {mode: forward, window_steps: 0}
