@@ -274,3 +274,16 @@ def test_cmaes_is_deterministic_and_ranks_failures_last():
     with pytest.raises(ValueError, match="expected 6 fitness values"):
         es.ask()
         es.tell([1.0, 2.0])
+
+
+def test_world_clip_caps_an_outlier_world_at_a_multiple_of_the_median_norm():
+    jac = np.array([[0.1, 0.0], [0.0, 0.2], [0.15, 0.0], [30.0, -40.0]])  # norms 0.1, 0.2, 0.15, 50
+    loss = np.ones(4)
+    _, plain, _ = gradient.reduce_worlds(loss, jac)
+    counts = {}
+    _, clipped, n_ok = gradient.reduce_worlds(loss, jac, world_clip=2.0, counts=counts)
+    assert n_ok == 4 and counts["clipped"] == 1
+    cap = 2.0 * np.median([0.1, 0.2, 0.15, 50.0])  # 0.35
+    expect = (jac[0] + jac[1] + jac[2] + jac[3] * cap / 50.0) / 4
+    np.testing.assert_allclose(clipped, expect, rtol=1e-6)
+    np.testing.assert_allclose(plain, jac.mean(axis=0), rtol=1e-6)

@@ -11,7 +11,7 @@ A tuning file is YAML::
     train:   {worlds: 8, seconds: 3.0, seed: 100}    # fresh worlds each iteration (seed + i)
     heldout: {worlds: 32, seconds: 6.0, seed: 9000}  # never seen by the tuner
     heldout_every: 5               # true held-out metrics every N iterations (and first, last)
-    gradient: {mode: forward, window_steps: 0}
+    gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
     optimizer: {name: adam, learning_rate: 0.05, clip_norm: 1.0, schedule: cosine}
     loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 20.0,
            force_tracking_weight: 0.0, zmp_tracking_weight: 0.0}
@@ -42,7 +42,11 @@ a quarter of the soft impact peak within 5 % of a spring constant, where two ite
 smooth), so its gradients are noisier.  Either way ``window_steps`` truncates
 backpropagation: the carried state's derivative is cut between windows of that many control
 steps (the controller gains keep their direct path).  A world whose gradient is not finite is
-dropped from that update and counted.
+dropped from that update and counted.  Through seconds of contact a few worlds' gradients are
+orders of magnitude larger than the rest (measured: one world of 8 at 70x the median norm over
+6 s), and they would set the mean's direction alone; ``world_clip: c`` scales every world's
+gradient down to at most ``c`` times the median norm of that iteration's worlds before the mean
+(those worlds keep their direction and are counted as clipped).
 
 **Validation.**  Before the first and after the last iteration, the true metrics on the held-out
 worlds; and, with ``random_search``, the same number of simulated physics steps (primal
@@ -103,6 +107,7 @@ class Worlds:
 class Gradient:
     mode: str = "forward"
     window_steps: int = 0
+    world_clip: float = 0.0  # cap each world's gradient norm at this many times the median; 0 = off
 
 
 @dataclass(frozen=True)
@@ -277,6 +282,8 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
         raise ConfigError("heldout.seed: must differ from train.seed (held-out worlds are never trained on)")
     every = sweep_lib._integer(data.get("heldout_every", 5), "heldout_every", 1, 100_000)
     grad = _section(data, "gradient", Gradient)
+    if not grad.world_clip >= 0.0:
+        raise ConfigError(f"gradient.world_clip: expected >= 0 (0 = off), got {sweep_lib._g(grad.world_clip)}")
     if grad.mode not in MODES:
         raise ConfigError(f"gradient.mode: unknown mode {grad.mode!r} (known: {', '.join(MODES)})")
     opt = _section(data, "optimizer", Optimizer)
@@ -440,17 +447,31 @@ def make_loss_and_jacobian(tune: Tune, fn, mode: str):
     return jax.jit(g)
 
 
-def reduce_worlds(loss_w: np.ndarray, jac: np.ndarray) -> tuple[float, np.ndarray, int]:
+def reduce_worlds(loss_w: np.ndarray, jac: np.ndarray, world_clip: float = 0.0,
+                  counts: dict | None = None) -> tuple[float, np.ndarray, int]:
     """Mean loss and gradient over the worlds whose loss and gradient are finite, and their count.
 
     A world with any non-finite entry is dropped whole; with none left the gradient is zero
-    (the update is skipped) and the loss NaN.
+    (the update is skipped) and the loss NaN.  With ``world_clip > 0`` each world's gradient is
+    first scaled to a norm of at most ``world_clip`` times the median norm of the finite worlds;
+    ``counts["clipped"]`` (when given) is set to how many were.
     """
     finite = np.isfinite(loss_w) & np.all(np.isfinite(jac), axis=1)
     n_ok = int(finite.sum())
+    if counts is not None:
+        counts["clipped"] = 0
     if not n_ok:
         return math.nan, np.zeros(jac.shape[1], np.float32), 0
-    return float(loss_w[finite].mean()), jac[finite].mean(axis=0), n_ok
+    g = np.asarray(jac[finite], np.float64)
+    if world_clip > 0.0:
+        norms = np.linalg.norm(g, axis=1)
+        cap = world_clip * float(np.median(norms))
+        over = norms > cap
+        if cap > 0.0 and over.any():
+            g[over] *= (cap / norms[over])[:, None]
+        if counts is not None:
+            counts["clipped"] = int(over.sum()) if cap > 0.0 else 0
+    return float(loss_w[finite].mean()), g.mean(axis=0).astype(np.float32), n_ok
 
 
 # -- true metrics ----------------------------------------------------------------------------
@@ -587,7 +608,8 @@ class TuneResult:
     cmaes_wall_s: float | None = None
 
 
-CURVE_FIXED = ("iteration", "loss", "grad_norm", "finite_worlds", "dropped_worlds", "learning_rate", "iteration_s")
+CURVE_FIXED = ("iteration", "loss", "grad_norm", "finite_worlds", "dropped_worlds", "clipped_worlds", "learning_rate",
+               "iteration_s")
 CURVE_HELDOUT = ("heldout_fall_rate", "heldout_impact_peak_bw_p95", "heldout_score")
 
 
@@ -708,7 +730,8 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         _, args, _ = runner.prepare(tune.run_config(tune.train, seed=seed, engine=engine_over), info=False,
                                     solver_iterations=1 if reverse else None)
         loss_w, jac = compiled(z, weights, *args)
-        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac))
+        counts = {}
+        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac), tune.gradient.world_clip, counts)
         dropped = int(len(loss_w) - n_ok)
         dropped_total += dropped
         lr = float(lr_fn(it))
@@ -717,7 +740,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
             z = optax.apply_updates(z, updates)
         leaves = numpy_values(tune, z)
         row = {"iteration": it + 1, "loss": loss, "grad_norm": float(np.linalg.norm(grad)), "finite_worlds": n_ok,
-               "dropped_worlds": dropped, "learning_rate": lr}
+               "dropped_worlds": dropped, "clipped_worlds": counts["clipped"], "learning_rate": lr}
         row.update(dict(zip(tune.columns, sweep_lib._column_values(tune, leaves))))
         last = it + 1 == tune.iterations
         if (it + 1) % tune.heldout_every == 0 or last:

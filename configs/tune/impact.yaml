@@ -3,6 +3,8 @@
 # gradients on 256 fresh worlds of 6 s per iteration (the stand and about 13 touchdowns, the
 # horizon the held-out worlds are judged on), validated on 1024 held-out worlds of 6 s.  The
 # equal-budget random search runs in chunks of the held-out size, so it reuses that program.
+# world_clip: a few worlds' gradients over 6 s of contacts are tens of times the others' (one of
+# 8 at 70x the median norm, measured on CPU); each is capped at 3x the median before the mean.
 # Sized for a GPU; on two CPU cores use configs/tune/quick.yaml.
 #
 #   bhr6p tune configs/tune/impact.yaml
@@ -17,7 +19,7 @@ iterations: 16
 train: {worlds: 256, seconds: 6.0, seed: 100}
 heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
 heldout_every: 8
-gradient: {mode: forward, window_steps: 0}
+gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
 optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
 loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 2.0}
 objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}

@@ -14,7 +14,7 @@ iterations: 12
 train: {worlds: 8, seconds: 2.4, seed: 100}
 heldout: {worlds: 64, seconds: 6.0, seed: 9000}
 heldout_every: 4
-gradient: {mode: forward, window_steps: 0}
+gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
 optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
 loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 2.0}
 objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
