@@ -34,6 +34,9 @@ def test_defaults_build():
         ({"run": {"controller": "pid"}}, "controller"),
         ({"controller": {"holding.z.nope": 1.0}}, "controller.holding.z.nope"),
         ({"engine": {"control_dt_s": 0.002}}, "engine.control_dt_s"),
+        ({"engine": {"scan_unroll": 0}}, "engine.scan_unroll"),
+        ({"engine": {"window_steps": -1}}, "engine.window_steps"),
+        ({"engine": {"ft_noise_n": -0.1}}, "engine.ft_noise_n"),
     ],
 )
 def test_bad_values_name_the_key(data, key):

@@ -118,3 +118,28 @@ def test_cli_rollout_json(tmp_path):
     assert set(summary["impact_peak_n"]) == {"median", "p95", "max"}
     assert summary["worlds"] == 2 and summary["fall_rate"] == 0.0
     assert (out_dir / "metrics.json").is_file() and (out_dir / "traces.npz").is_file()
+
+
+def test_sensors_skipped_in_a_substep_leave_the_physics_unchanged():
+    """``sensors_every_substep: false`` steps all but the last substep with the sensors disabled;
+    that must change nothing but the (unread) sensor values of that substep."""
+    from mujoco import mjx
+
+    m = mujoco.MjModel.from_xml_path(str(rc.model_path()))
+    mx = mjx.put_model(m)
+    quiet = mx.replace(opt=mx.opt.replace(disableflags=mx.opt.disableflags | mjx.DisableBit.SENSOR))
+    d = mjx.make_data(mx)
+    q0 = jnp.asarray(m.qpos0).at[2].add(0.02)  # dropped onto the floor: contacts in the step
+    d = d.replace(qpos=q0, qvel=jnp.zeros(m.nv).at[0].set(0.1))
+
+    @jax.jit
+    def two_steps(d):
+        both = mjx.step(mx, mjx.step(mx, d))
+        skipped = mjx.step(mx, mjx.step(quiet, d))
+        first_quiet = mjx.step(quiet, d)
+        return both, skipped, first_quiet
+
+    both, skipped, first_quiet = two_steps(d)
+    for name in ("qpos", "qvel", "qacc", "sensordata"):
+        np.testing.assert_array_equal(np.asarray(getattr(skipped, name)), np.asarray(getattr(both, name)), err_msg=name)
+    assert np.all(np.asarray(first_quiet.sensordata) == 0.0)  # the quiet step computed none
