@@ -203,6 +203,7 @@ def main():
     ap.add_argument("--trace", help="record the shipped variant's run with jax.profiler here")
     ap.add_argument("--barrier-s", type=float, default=900.0, help="longest wait for the other compiles")
     ap.add_argument("--out", help="also write the JSON summary here")
+    ap.add_argument("--work-dir", help="keep each variant's row and metrics here (default: a temporary folder)")
     ap.add_argument("--lock", help="the device's file lock (shared with other benchmarks running beside)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--work", help=argparse.SUPPRESS)
@@ -212,7 +213,8 @@ def main():
         return worker(args)
 
     names = list(dict.fromkeys(["shipped", "reference", *args.variants]))
-    work = Path(tempfile.mkdtemp(prefix="profile_costs_"))
+    work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="profile_costs_"))
+    work.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
     par = args.parallel or len(names)
     base = [sys.executable, os.path.abspath(__file__), "--batch", str(args.batch), "--seconds", str(args.seconds),

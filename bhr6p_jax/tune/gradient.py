@@ -826,34 +826,38 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
 
     import jax
 
-    from bhr6p_jax import progress
     from bhr6p_jax import terrain
     from bhr6p_jax.sim import runner
     from bhr6p_jax.tune.cmaes import CMAES
+
+    from bhr6p_jax.sim import sharding
 
     pop = tune.cmaes.population
     per = max(1, tune.train.worlds // pop)
     es = CMAES(initial_z(tune), tune.cmaes.sigma, population=pop, seed=tune.train.seed)
     spec = runner.terrain_spec(tune.terrain)
     batched = tuple(terrain.batched_fields(spec))
+    mesh = sharding.local_mesh()
+    n = sharding.padded(pop * per, mesh.size)  # padding repeats the last candidate's last world
     cand_idx = np.repeat(np.arange(pop), per)
     world_idx = np.tile(np.arange(per), pop)
+    pad = n - pop * per
+    cand_all = np.concatenate([cand_idx, np.full(pad, cand_idx[-1])])
+    world_all = np.concatenate([world_idx, np.full(pad, world_idx[-1])])
     compiled = None
     for g in range(tune.iterations):
         zs = es.ask().astype(np.float32)
         cands = [numpy_values(tune, z) for z in zs]
-        _, base, _ = runner.prepare(tune.run_config(Worlds(per, tune.train.seconds, tune.train.seed + g)), info=False)
-        args = sweep_lib._chunk_args(base, batched, cands, cand_idx, world_idx)
+        cfg = tune.run_config(Worlds(per, tune.train.seconds, tune.train.seed + g))
+        fn, base, _, axes = runner.prepare_sharded(cfg, info=False, mesh=mesh)
+        args = sharding.place(sweep_lib._chunk_args(base, batched, cands, cand_all, world_all), axes, mesh)
         if compiled is None:
-            fn, _, _ = runner.prepare(tune.run_config(Worlds(per, tune.train.seconds, tune.train.seed)), info=False)
-            key = ("cmaes", tune.terrain, tune.speed_kmh, tune.train.seconds, pop * per)
-            if key not in _COMPILED:
-                with progress.phase(f"compiling CMA-ES rollout ({pop} x {per} worlds x {tune.train.seconds:g} s)",
-                                    show_progress):
-                    _COMPILED[key] = fn.lower(*args).compile()
-            compiled = _COMPILED[key]
+            # The sweep's program for this many worlds (the held-out one where the shapes agree).
+            compiled = sweep_lib._compiled(
+                sweep_lib.program_key(cfg, n, mesh), fn, args, show_progress,
+                f"compiling CMA-ES rollout ({pop} x {per} worlds x {tune.train.seconds:g} s)")
         out = compiled(*args)
-        met = {k: np.asarray(v) for k, v in jax.block_until_ready(out.metrics)._asdict().items()}
+        met = {k: np.asarray(v)[:pop * per] for k, v in jax.block_until_ready(out.metrics)._asdict().items()}
         scores = [sweep_lib.candidate_metrics({k: v[cand_idx == c] for k, v in met.items()}, tune.objective)["score"]
                   for c in range(pop)]
         es.tell(scores)
