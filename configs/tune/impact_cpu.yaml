@@ -1,6 +1,7 @@
-# configs/tune/impact.yaml sized for two CPU cores (about 10 minutes): the same four DSD gains
-# and loss, 12 iterations on 8 fresh flat worlds of 2.4 s each, validated on 64 held-out worlds
-# of 6 s.
+# configs/tune/impact.yaml sized for two CPU cores: the same four DSD gains, loss and per-world
+# gradient clipping, 12 iterations on 8 fresh flat worlds of 6 s each, validated on 64 held-out
+# worlds of 6 s (the random search reuses the held-out program).  4.4 minutes with the gradient
+# program already cached, about 6 with an empty cache.
 #
 #   bhr6p tune configs/tune/impact_cpu.yaml
 parameters:
@@ -11,7 +12,7 @@ parameters:
 terrain: flat
 speed_kmh: 4.09
 iterations: 12
-train: {worlds: 8, seconds: 2.4, seed: 100}
+train: {worlds: 8, seconds: 6.0, seed: 100}
 heldout: {worlds: 64, seconds: 6.0, seed: 9000}
 heldout_every: 4
 gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
