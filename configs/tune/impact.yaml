@@ -15,10 +15,10 @@ parameters:
   compliance.z.d1: {}
 terrain: flat
 speed_kmh: 4.09
-iterations: 12
+iterations: 8
 train: {worlds: 256, seconds: 6.0, seed: 100}
 heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
-heldout_every: 6
+heldout_every: 4
 gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
 optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
 loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 2.0}
