@@ -42,8 +42,9 @@ class EngineConfig:
     surrogate: metrics_lib.SurrogateConfig = field(default_factory=metrics_lib.SurrogateConfig)
     # Sensors in every physics substep, as plain ``mjx.step`` computes them (one step in the
     # compiled loop).  False computes them in the last substep of each control period only, the
-    # one whose values the controller reads; sensors do not feed back into the physics, so the
-    # results are the same, at the price of a second copy of the step in the program.
+    # one whose values the controller reads; sensors do not feed back into the physics, so a
+    # step's state is bitwise the same (tests/test_sim.py), and a rollout differs only by the
+    # float rounding of a differently compiled loop; the price is a second copy of the step.
     sensors_every_substep: bool = True
     scan_unroll: int = 1  # control steps per iteration of the compiled loop (``lax.scan``'s unroll)
 
