@@ -4,7 +4,9 @@ Each variant changes one thing of the shipped rollout (solver iterations, line s
 layout, matmul precision, loop unroll, sensors per substep, physics timestep) or removes one
 cost to weigh it (contacts, the controller hierarchy).  Every variant runs the same worlds;
 its per-world metrics are compared with a converged-solver reference and with the shipped
-settings, so a speed-up is reported beside what it does to the simulation.
+settings, so a speed-up is reported beside what it does to the simulation.  The speed-up is
+the shipped run's wall time over the variant's for the same worlds and simulated time (physics
+steps per second alone would mislead where the timestep changes).
 
 The variants compile in parallel processes (compiling is CPU work) and are then timed one at a
 time, each alone on the device (a file lock), so the timings do not share the accelerator.
@@ -259,7 +261,7 @@ def main():
     ship = rows.get("shipped")
     ref = rows.get("reference")
     print(f"\n{summary['device']}: batch {args.batch} x {args.seconds:g} s, {args.terrain}")
-    print(f"{'variant':22s} {'M steps/s':>10s} {'vs shipped':>10s} {'compile s':>9s} {'falls':>6s} "
+    print(f"{'variant':22s} {'M steps/s':>10s} {'speed-up':>10s} {'compile s':>9s} {'falls':>6s} "
           f"{'|d impact| N':>12s} {'|d dist| mm':>11s}  (differences: mean over worlds, from the reference)")
     for nm in names:
         if nm not in rows:
@@ -270,7 +272,9 @@ def main():
             r["vs_reference"] = accuracy(mets[nm], mets["reference"])
         if ship is not None:
             r["vs_shipped"] = accuracy(mets[nm], mets["shipped"])
-            r["speedup_vs_shipped"] = r["steps_per_s"] / ship["steps_per_s"]
+            # The same worlds over the same simulated time: wall time is the measure (physics
+            # steps differ where the timestep does).
+            r["speedup_vs_shipped"] = ship["run_s"] / r["run_s"]
         a = r.get("vs_reference", {})
         print(f"{nm:22s} {r['steps_per_s'] / 1e6:10.3f} {r.get('speedup_vs_shipped', float('nan')):10.3f} "
               f"{r['compile_s']:9.1f} {a.get('falls', -1):6d} {a.get('impact_peak_n_mean_abs_diff', float('nan')):12.3f} "
