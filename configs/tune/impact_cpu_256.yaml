@@ -1,0 +1,26 @@
+# configs/tune/impact_cpu.yaml with four times the worlds: 12 iterations on 32 fresh flat worlds
+# of 6 s, validated on 256 held-out worlds of 6 s, for a tighter interval on two CPU cores
+# (about a quarter of an hour).
+#
+#   bhr6p tune configs/tune/impact_cpu_256.yaml
+parameters:
+  holding.z.k1: {}
+  holding.z.d1: {}
+  compliance.z.k1: {low: 5.0e+6, high: 2.0e+8}
+  compliance.z.d1: {}
+terrain: flat
+speed_kmh: 4.09
+iterations: 12
+train: {worlds: 32, seconds: 6.0, seed: 100}
+heldout: {worlds: 256, seconds: 6.0, seed: 9000}
+heldout_every: 6
+gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
+optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
+# No centre-of-pressure margin term: with it (weight 2) the gradient softened the Holding spring
+# and the held-out p95 did not move; without it the same run lowered the p95 by 0.20 body
+# weights with no more falls (benchmarks/RESULTS.md).  The fall margin stays.
+loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 0.0}
+objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
+random_search: {enabled: true}
+cmaes: {enabled: false, population: 8, sigma: 1.0}
+out: results/tune/impact_cpu_256
