@@ -5,8 +5,34 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 
 from bhr6p_jax._cache import enable_compilation_cache
+
+CPU_THREADS_ENV = "BHR6P_CPU_THREADS"
+
+
+def _limit_cpu_threads(environ=os.environ) -> None:
+    """``$BHR6P_CPU_THREADS=N``: run this process on its first N CPUs (set before JAX starts).
+
+    XLA's CPU runtime sizes its thread pools from the CPUs a process may use.  On a two-core
+    machine some batch sizes of the closed loop (96 and 256 worlds, not 64 or 128) stalled for
+    good inside XLA's thread pool; with one CPU they ran (and about as fast per world, while
+    compiling took half as long again).  Unset, nothing changes.
+    """
+    value = environ.get(CPU_THREADS_ENV, "").strip()
+    if not value or not hasattr(os, "sched_setaffinity"):
+        return
+    if not value.isdigit() or int(value) < 1:
+        import sys
+
+        sys.stderr.write(f"error: {CPU_THREADS_ENV}: expected a whole number >= 1, got {value!r}\n")
+        raise SystemExit(2)
+    cpus = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, cpus[: int(value)])
+
+
+_limit_cpu_threads()
 
 __version__ = "0.1.0"
 
