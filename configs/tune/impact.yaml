@@ -21,9 +21,9 @@ heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
 heldout_every: 4
 gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
 optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
-# No centre-of-pressure margin term: with it (weight 2) the gradient softened the Holding spring
-# and the held-out p95 did not move; without it the same run lowered the p95 by 0.20 body
-# weights with no more falls (benchmarks/RESULTS.md).  The fall margin stays.
+# No centre-of-pressure margin term: with it (weight 2) the gradient softened the Holding spring,
+# against the direction random search found; without it the gradient stiffens both springs as
+# the searches do (benchmarks/RESULTS.md has the held-out results).  The fall margin stays.
 loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 0.0}
 objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
 random_search: {enabled: true}
