@@ -13,7 +13,7 @@ time, each alone on the device (a file lock), so the timings do not share the ac
 With ``--trace DIR`` the shipped variant's run is also recorded by ``jax.profiler`` and the
 kernels that took the most device time are listed (from its Perfetto trace).
 
-    python benchmarks/profile_costs.py --batch 8192 --seconds 2 --trace /tmp/trace
+    python benchmarks/profile_costs.py --batch 8192 --seconds 2 --trace TRACE_DIR
     python benchmarks/profile_costs.py --batch 4 --seconds 0.2 --variants shipped reference scan_unroll_2
 """
 from __future__ import annotations
