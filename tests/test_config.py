@@ -98,3 +98,13 @@ def test_paper_config_is_valid_and_matches_defaults():
 def test_yaml_exponent_without_dot_is_a_number():
     cfg = config_lib.build({"gait": {"preview_r": "1e-6"}, "controller": {"holding.z.k1": "2e6"}})
     assert cfg.gait.preview_r == pytest.approx(1e-6)
+
+
+def test_bad_cpu_threads_setting_is_one_line_and_exit_2():
+    import bhr6p_jax
+
+    env = {bhr6p_jax.CPU_THREADS_ENV: "two"}
+    with pytest.raises(SystemExit) as err:
+        bhr6p_jax._limit_cpu_threads(env)
+    assert err.value.code == 2
+    bhr6p_jax._limit_cpu_threads({})  # unset: nothing happens

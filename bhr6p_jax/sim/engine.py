@@ -184,8 +184,6 @@ def make_rollout(
     unroll = int(cfg.scan_unroll)
 
     def world(m: mjx.Model, plan: Plan, params, init: WorldInit):
-        # Without ``sensors_every_substep`` the substeps before the last skip the sensors.
-        m_quiet = m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
         key_j, key_n = jax.random.split(init.key)
         qpos = init.qpos
         if cfg.joint_noise_rad > 0.0:
@@ -220,8 +218,9 @@ def make_rollout(
 
             if cfg.sensors_every_substep:
                 d_new = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(m, dd), d_in)
-            else:
-                d_new = jax.lax.fori_loop(0, substeps - 1, lambda _, dd: mjx.step(m_quiet, dd), d_in)
+            else:  # the substeps before the last skip the sensors
+                quiet = m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
+                d_new = jax.lax.fori_loop(0, substeps - 1, lambda _, dd: mjx.step(quiet, dd), d_in)
                 d_new = mjx.step(m, d_new)
             finite = jnp.all(jnp.isfinite(d_new.qpos)) & jnp.all(jnp.isfinite(d_new.qvel))
             # A diverged world keeps its last finite state so it stays cheap and

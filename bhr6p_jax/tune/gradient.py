@@ -827,10 +827,8 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
     import jax
 
     from bhr6p_jax import terrain
-    from bhr6p_jax.sim import runner
+    from bhr6p_jax.sim import runner, sharding
     from bhr6p_jax.tune.cmaes import CMAES
-
-    from bhr6p_jax.sim import sharding
 
     pop = tune.cmaes.population
     per = max(1, tune.train.worlds // pop)
@@ -838,12 +836,11 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
     spec = runner.terrain_spec(tune.terrain)
     batched = tuple(terrain.batched_fields(spec))
     mesh = sharding.local_mesh()
-    n = sharding.padded(pop * per, mesh.size)  # padding repeats the last candidate's last world
+    n = sharding.padded(pop * per, mesh.size)
     cand_idx = np.repeat(np.arange(pop), per)
     world_idx = np.tile(np.arange(per), pop)
-    pad = n - pop * per
-    cand_all = np.concatenate([cand_idx, np.full(pad, cand_idx[-1])])
-    world_all = np.concatenate([world_idx, np.full(pad, world_idx[-1])])
+    pad = sharding.padded_index(pop * per, n)  # padding repeats the last candidate's last world
+    cand_all, world_all = cand_idx[pad], world_idx[pad]
     compiled = None
     for g in range(tune.iterations):
         zs = es.ask().astype(np.float32)
