@@ -68,6 +68,8 @@ def _tune(out, **changes):
     ({"train": {"worlds": 0, "seconds": 0.2, "seed": 1}}, "train.worlds"),
     ({"loss": {"impact_weight": 0.0, "fall_weight": 0.0, "zmp_margin_weight": 0.0}}, "loss: every weight is 0"),
     ({"terrain": "moon"}, "terrain:"),
+    ({"loss": {"tail_fraction": 0.0}}, "loss.tail_fraction: expected in (0, 1]"),
+    ({"loss": {"tail_fraction": 1.5}}, "loss.tail_fraction: expected in (0, 1]"),
     ({"cmaes": {"enabled": True, "population": 1}}, "cmaes.population: 1 is outside [2, 4096]"),
     ({"cmaes": {"popsize": 4}}, "unknown key 'cmaes.popsize'"),
 ])
@@ -163,7 +165,7 @@ def test_forward_mode_jacobian_matches_central_differences(compiled_gradient):
 def _curve(path):
     lines = (path / gradient.CURVE_CSV).read_text().splitlines()
     head = lines[0].split(",")
-    keep = [i for i, k in enumerate(head) if k != "iteration_s"]
+    keep = [i for i, k in enumerate(head) if k not in ("iteration_s", "peak_device_bytes")]
     return [[row.split(",")[i] for i in keep] for row in lines]
 
 
@@ -274,6 +276,28 @@ def test_cmaes_is_deterministic_and_ranks_failures_last():
     with pytest.raises(ValueError, match="expected 6 fitness values"):
         es.ask()
         es.tell([1.0, 2.0])
+
+
+def test_tail_fraction_averages_the_worst_worlds_only():
+    """CVaR of the loss: the mean over the ceil(a n) finite worlds of largest loss, and their gradient."""
+    loss = np.array([0.5, 3.0, np.nan, 2.0, 1.0, 4.0])
+    jac = np.array([[1.0, 0.0], [0.0, 1.0], [9.0, 9.0], [2.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    counts = {}
+    tail_loss, tail_grad, n_ok = gradient.reduce_worlds(loss, jac, counts=counts, tail_fraction=0.5)
+    assert n_ok == 5 and counts["tail"] == 3  # ceil(0.5 * 5) of the five finite worlds
+    worst = [5, 1, 3]  # losses 4, 3, 2
+    assert tail_loss == pytest.approx(loss[worst].mean())
+    np.testing.assert_allclose(tail_grad, jac[worst].mean(axis=0), rtol=1e-6)
+    # Against a sorted reference for many random draws: the tail mean is at least the mean.
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        lw, jw = rng.normal(size=37), rng.normal(size=(37, 3))
+        t, g, _ = gradient.reduce_worlds(lw, jw, tail_fraction=0.1)
+        idx = np.sort(np.argsort(lw)[-4:])  # ceil(3.7) = 4
+        assert t == pytest.approx(np.sort(lw)[-4:].mean()) and t >= lw.mean()
+        np.testing.assert_allclose(g, jw[idx].mean(axis=0), rtol=1e-5, atol=1e-7)
+    all_loss, _, _ = gradient.reduce_worlds(loss, jac, counts=counts)
+    assert counts["tail"] == 5 and all_loss == pytest.approx(np.nanmean(loss))
 
 
 def test_world_clip_caps_an_outlier_world_at_a_multiple_of_the_median_norm():

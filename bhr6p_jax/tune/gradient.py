@@ -14,13 +14,14 @@ A tuning file is YAML::
     gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
     optimizer: {name: adam, learning_rate: 0.05, clip_norm: 1.0, schedule: cosine}
     loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 20.0,
-           force_tracking_weight: 0.0, zmp_tracking_weight: 0.0}
+           force_tracking_weight: 0.0, zmp_tracking_weight: 0.0, tail_fraction: 1.0}
     objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}   # true score, as in a sweep
     random_search: {enabled: true}  # candidates drawn with train.seed
     cmaes: {enabled: false, population: 8, sigma: 1.0}
     out: results/tune/NAME
 
-**Loss** (per world, averaged over the worlds whose gradient is finite), of the smooth
+**Loss** (per world, averaged over the worlds whose gradient is finite, or with
+``tail_fraction: a < 1`` over the worst ``a`` of them: a tail mean, CVaR), of the smooth
 surrogates of :mod:`bhr6p_jax.metrics`: ``impact_weight * softmax_t(Fz) / (m g)
 + fall_weight * fall margin / 0.1 m + zmp_margin_weight * ZMP margin / 0.01 m
 + force_tracking_weight * RMS(Fz - F^d) / (m g) + zmp_tracking_weight * RMS(ZMP error) / 0.05 m``.
@@ -126,9 +127,18 @@ class Loss:
     zmp_margin_weight: float = 20.0
     force_tracking_weight: float = 0.0
     zmp_tracking_weight: float = 0.0
+    # Share of the worlds the loss averages over, the worst first: 1 = the mean over all worlds;
+    # a < 1 = the mean over the worst a of them (the conditional value at risk), a surrogate of
+    # the p95 over worlds that the true objective scores.
+    tail_fraction: float = 1.0
 
     def weights(self) -> np.ndarray:
-        return np.asarray([getattr(self, f.name) for f in dataclasses.fields(self)], np.float32)
+        """The term weights, in the order of the loss vector (every field named ``*_weight``)."""
+        return np.asarray([getattr(self, n) for n in self.weight_names()], np.float32)
+
+    @classmethod
+    def weight_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls) if f.name.endswith("_weight"))
 
 
 @dataclass(frozen=True)
@@ -296,9 +306,11 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
     if opt.clip_norm < 0.0:
         raise ConfigError(f"optimizer.clip_norm: expected >= 0 (0 = no clipping), got {sweep_lib._g(opt.clip_norm)}")
     loss = _section(data, "loss", Loss)
-    for f in dataclasses.fields(Loss):
-        if getattr(loss, f.name) < 0.0:
-            raise ConfigError(f"loss.{f.name}: expected >= 0, got {sweep_lib._g(getattr(loss, f.name))}")
+    for n in Loss.weight_names():
+        if getattr(loss, n) < 0.0:
+            raise ConfigError(f"loss.{n}: expected >= 0, got {sweep_lib._g(getattr(loss, n))}")
+    if not 0.0 < loss.tail_fraction <= 1.0:
+        raise ConfigError(f"loss.tail_fraction: expected in (0, 1] (1 = all worlds), got {sweep_lib._g(loss.tail_fraction)}")
     if not np.any(loss.weights() > 0.0):
         raise ConfigError("loss: every weight is 0")
     objective = sweep_lib._parse_objective(data.get("objective") or {})
@@ -448,21 +460,31 @@ def make_loss_and_jacobian(tune: Tune, fn, mode: str):
 
 
 def reduce_worlds(loss_w: np.ndarray, jac: np.ndarray, world_clip: float = 0.0,
-                  counts: dict | None = None) -> tuple[float, np.ndarray, int]:
+                  counts: dict | None = None, tail_fraction: float = 1.0) -> tuple[float, np.ndarray, int]:
     """Mean loss and gradient over the worlds whose loss and gradient are finite, and their count.
 
     A world with any non-finite entry is dropped whole; with none left the gradient is zero
-    (the update is skipped) and the loss NaN.  With ``world_clip > 0`` each world's gradient is
-    first scaled to a norm of at most ``world_clip`` times the median norm of the finite worlds;
-    ``counts["clipped"]`` (when given) is set to how many were.
+    (the update is skipped) and the loss NaN.  With ``tail_fraction = a < 1`` the mean is over
+    the ``ceil(a n)`` finite worlds of largest loss only: the conditional value at risk of the
+    loss at level ``1 - a``, whose gradient (almost everywhere) is the mean gradient of those
+    worlds.  With ``world_clip > 0`` each of the averaged worlds' gradients is first scaled to a
+    norm of at most ``world_clip`` times their median norm.  ``counts`` (when given) gets
+    ``"clipped"`` and ``"tail"`` (how many worlds were clipped and averaged).
     """
     finite = np.isfinite(loss_w) & np.all(np.isfinite(jac), axis=1)
     n_ok = int(finite.sum())
     if counts is not None:
-        counts["clipped"] = 0
+        counts["clipped"], counts["tail"] = 0, 0
     if not n_ok:
         return math.nan, np.zeros(jac.shape[1], np.float32), 0
+    lw = np.asarray(loss_w, np.float64)[finite]
     g = np.asarray(jac[finite], np.float64)
+    if tail_fraction < 1.0:
+        k = max(1, math.ceil(tail_fraction * n_ok - 1e-9))
+        worst = np.argsort(-lw, kind="stable")[:k]
+        lw, g = lw[worst], g[worst]
+    if counts is not None:
+        counts["tail"] = int(lw.size)
     if world_clip > 0.0:
         norms = np.linalg.norm(g, axis=1)
         cap = world_clip * float(np.median(norms))
@@ -471,7 +493,7 @@ def reduce_worlds(loss_w: np.ndarray, jac: np.ndarray, world_clip: float = 0.0,
             g[over] *= (cap / norms[over])[:, None]
         if counts is not None:
             counts["clipped"] = int(over.sum()) if cap > 0.0 else 0
-    return float(loss_w[finite].mean()), g.mean(axis=0).astype(np.float32), n_ok
+    return float(lw.mean()), g.mean(axis=0).astype(np.float32), n_ok
 
 
 # -- true metrics ----------------------------------------------------------------------------
@@ -608,8 +630,9 @@ class TuneResult:
     cmaes_wall_s: float | None = None
 
 
-CURVE_FIXED = ("iteration", "loss", "grad_norm", "finite_worlds", "dropped_worlds", "clipped_worlds", "learning_rate",
-               "iteration_s")
+CURVE_FIXED = ("iteration", "loss", "grad_norm", "finite_worlds", "dropped_worlds", "clipped_worlds", "tail_worlds",
+               "learning_rate",
+               "iteration_s", "peak_device_bytes")
 CURVE_HELDOUT = ("heldout_fall_rate", "heldout_impact_peak_bw_p95", "heldout_score")
 
 
@@ -731,7 +754,8 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
                                     solver_iterations=1 if reverse else None)
         loss_w, jac = compiled(z, weights, *args)
         counts = {}
-        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac), tune.gradient.world_clip, counts)
+        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac), tune.gradient.world_clip, counts,
+                                         tune.loss.tail_fraction)
         dropped = int(len(loss_w) - n_ok)
         dropped_total += dropped
         lr = float(lr_fn(it))
@@ -740,13 +764,14 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
             z = optax.apply_updates(z, updates)
         leaves = numpy_values(tune, z)
         row = {"iteration": it + 1, "loss": loss, "grad_norm": float(np.linalg.norm(grad)), "finite_worlds": n_ok,
-               "dropped_worlds": dropped, "clipped_worlds": counts["clipped"], "learning_rate": lr}
+               "dropped_worlds": dropped, "clipped_worlds": counts["clipped"], "tail_worlds": counts["tail"], "learning_rate": lr}
         row.update(dict(zip(tune.columns, sweep_lib._column_values(tune, leaves))))
         last = it + 1 == tune.iterations
         if (it + 1) % tune.heldout_every == 0 or last:
             last_met, h = heldout_row(leaves)
             row.update(h)
         row["iteration_s"] = time.perf_counter() - t_it
+        row["peak_device_bytes"] = _peak_bytes()  # None (nan in the curve) where the device reports none
         rows.append(row)
         write_curve()
         ck = {"iteration": it + 1, "z": np.asarray(z).tolist(), "opt_state": _tree_to_json(opt_state),
