@@ -15,16 +15,19 @@ parameters:
   compliance.z.d1: {}
 terrain: flat
 speed_kmh: 4.09
-iterations: 8
+iterations: 12
 train: {worlds: 256, seconds: 6.0, seed: 100}
 heldout: {worlds: 1024, seconds: 6.0, seed: 9000}
-heldout_every: 4
+heldout_every: 6
 gradient: {mode: forward, window_steps: 0, world_clip: 3.0}
 optimizer: {name: adam, learning_rate: 0.1, clip_norm: 1.0, schedule: cosine}
 # No centre-of-pressure margin term: with it (weight 2) the gradient softened the Holding spring,
 # against the direction random search found; without it the gradient stiffens both springs as
 # the searches do (benchmarks/RESULTS.md has the held-out results).  The fall margin stays.
-loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 0.0}
+# tail_fraction: the loss is the mean over the worst 1/8 of each iteration's worlds (CVaR), not
+# over all: with the plain mean, the gradient lowered the mean impact peak (641 -> 603 N on 256
+# held-out worlds) but not the p95 the objective scores (benchmarks/RESULTS.md).
+loss: {impact_weight: 1.0, fall_weight: 20.0, zmp_margin_weight: 0.0, tail_fraction: 0.125}
 objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0}
 random_search: {enabled: true}
 cmaes: {enabled: false, population: 8, sigma: 1.0}
