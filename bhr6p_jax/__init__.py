@@ -34,6 +34,30 @@ def _limit_cpu_threads(environ=os.environ) -> None:
 
 _limit_cpu_threads()
 
+# XLA's CPU scheduler that orders a program for concurrent execution stalled the closed loop for
+# good on two cores (batches of 96, 256 and 384 worlds waited forever in the thread pool; 64 and
+# 128 ran); with it off every batch runs.  Only a CPU-only jaxlib gets the flag, since XLA stops
+# on a flag it does not know, and a flag the user set wins.
+CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+
+
+def _cpu_xla_flags(environ=os.environ) -> None:
+    import importlib.util
+
+    flags = environ.get("XLA_FLAGS", "")
+    if "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
+        return
+    platforms = environ.get("JAX_PLATFORMS", "").strip().lower()
+    if platforms and platforms != "cpu":
+        return
+    for plugin in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin"):
+        if importlib.util.find_spec(plugin) is not None:
+            return
+    environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}".strip()
+
+
+_cpu_xla_flags()
+
 __version__ = "0.1.0"
 
 # MJX 3.17 prints a notice to stdout when its optional Warp backend is absent;

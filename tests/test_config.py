@@ -108,3 +108,24 @@ def test_bad_cpu_threads_setting_is_one_line_and_exit_2():
         bhr6p_jax._limit_cpu_threads(env)
     assert err.value.code == 2
     bhr6p_jax._limit_cpu_threads({})  # unset: nothing happens
+
+
+def test_cpu_scheduler_flag_is_added_once_and_never_over_the_users():
+    import importlib.util
+
+    import bhr6p_jax
+
+    flag = bhr6p_jax.CPU_SCHEDULER_FLAG
+    gpu = any(importlib.util.find_spec(p) for p in ("jax_cuda12_plugin", "jax_cuda13_plugin"))
+    env = {"XLA_FLAGS": "--xla_dump_to=/dev/null"}
+    bhr6p_jax._cpu_xla_flags(env)
+    assert env["XLA_FLAGS"] == ("--xla_dump_to=/dev/null" if gpu else f"--xla_dump_to=/dev/null {flag}")
+    bhr6p_jax._cpu_xla_flags(env)  # a second import adds nothing
+    assert env["XLA_FLAGS"].count("concurrency_optimized") == (0 if gpu else 1)
+    mine = {"XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=true"}
+    bhr6p_jax._cpu_xla_flags(mine)
+    assert mine["XLA_FLAGS"] == "--xla_cpu_enable_concurrency_optimized_scheduler=true"
+    other = {"JAX_PLATFORMS": "cuda"}
+    bhr6p_jax._cpu_xla_flags(other)
+    assert "XLA_FLAGS" not in other
+
