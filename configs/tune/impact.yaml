@@ -5,7 +5,8 @@
 # equal-budget random search runs in chunks of the held-out size, so it reuses that program.
 # world_clip: a few worlds' gradients over 6 s of contacts are tens of times the others' (one of
 # 8 at 70x the median norm, measured on CPU); each is capped at 3x the median before the mean.
-# Sized for a GPU; on two CPU cores use configs/tune/quick.yaml.
+# Sized for a GPU (on one CPU it took 79 minutes: held-out p95 1.564 -> 1.479 body weights,
+# benchmarks/RESULTS.md); on two CPU cores use configs/tune/quick.yaml.
 #
 #   bhr6p tune configs/tune/impact.yaml
 parameters:
