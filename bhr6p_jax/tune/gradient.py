@@ -631,8 +631,7 @@ class TuneResult:
 
 
 CURVE_FIXED = ("iteration", "loss", "grad_norm", "finite_worlds", "dropped_worlds", "clipped_worlds", "tail_worlds",
-               "learning_rate",
-               "iteration_s", "peak_device_bytes")
+               "learning_rate", "iteration_s", "peak_device_bytes")
 CURVE_HELDOUT = ("heldout_fall_rate", "heldout_impact_peak_bw_p95", "heldout_score")
 
 
