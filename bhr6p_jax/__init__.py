@@ -35,8 +35,8 @@ def _limit_cpu_threads(environ=os.environ) -> None:
 _limit_cpu_threads()
 
 # XLA's CPU scheduler that orders a program for concurrent execution stalled the closed loop for
-# good on two cores (batches of 96, 256 and 384 worlds waited forever in the thread pool; 64 and
-# 128 ran); with it off every batch runs.  Only a CPU-only jaxlib gets the flag, since XLA stops
+# good on two cores (batches of 96 and 256 worlds waited forever in the thread pool; 64 and 128
+# ran); with it off 96, 256 and 384 worlds ran.  Only a CPU-only jaxlib gets the flag, since XLA stops
 # on a flag it does not know, and a flag the user set wins.
 CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 
