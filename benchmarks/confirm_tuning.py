@@ -6,8 +6,7 @@ Each config (a ``tuned.yaml`` of ``bhr6p tune``, a ``best.yaml`` of ``bhr6p swee
 horizon of the first config unless given.  Printed per config: falls (Wilson 95 % interval), the
 impact p95 in body weights, and its paired change from the paper's parameters on the same worlds
 (bootstrap 95 % interval, :func:`bhr6p_jax.tune.gradient.paired_p95_difference`), and the mean
-impact peak.  On two CPU cores, batches of 96 worlds or more need ``BHR6P_CPU_THREADS=1`` (see the
-README).
+impact peak.
 
     python benchmarks/confirm_tuning.py results/tune/impact/tuned.yaml --worlds 1024 --seconds 6 --seed 7000
 """

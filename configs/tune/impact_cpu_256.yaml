@@ -1,8 +1,8 @@
 # configs/tune/impact_cpu.yaml with four times the worlds: 12 iterations on 32 fresh flat worlds
 # of 6 s, validated on 256 held-out worlds of 6 s, for a tighter interval on two CPU cores
-# (about a quarter of an hour on one CPU: BHR6P_CPU_THREADS=1, see the README).  The loss is the
+# (on one CPU: about 9 minutes of tuning and 1.5 of random search).  The loss is the
 # mean over the worst 1/8 of each iteration's worlds (tail_fraction, CVaR), the surrogate that
-# lowered the p95 most on 1024 fresh worlds (benchmarks/RESULTS.md).
+# lowered the p95 most of the three tried, on 1024 fresh worlds (benchmarks/RESULTS.md).
 #
 #   bhr6p tune configs/tune/impact_cpu_256.yaml
 parameters:
