@@ -18,7 +18,8 @@ def _limit_cpu_threads(environ=os.environ) -> None:
     XLA's CPU runtime sizes its thread pools from the CPUs a process may use.  On a two-core
     machine some batch sizes of the closed loop (96 and 256 worlds, not 64 or 128) stalled for
     good inside XLA's thread pool; with one CPU they ran (and about as fast per world, while
-    compiling took half as long again).  Unset, nothing changes.
+    compiling took half as long again).  The scheduler flag below now avoids that stall on any
+    number of CPUs; this setting remains a way to bound a process's CPUs.  Unset, nothing changes.
     """
     value = environ.get(CPU_THREADS_ENV, "").strip()
     if not value or not hasattr(os, "sched_setaffinity"):
