@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import jax
@@ -24,6 +25,15 @@ from bhr6p_jax.sim import runner
 
 
 def main():
+    try:
+        _main()
+    except config_lib.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batches", type=int, nargs="+", default=[16, 64])
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -68,6 +78,10 @@ def main():
         per_world = (b["total_bytes"] - a["total_bytes"]) / (b["batch"] - a["batch"])
         fixed = b["total_bytes"] - per_world * b["batch"]
         largest = int((args.fraction * limit - fixed) / per_world) // 1024 * 1024
+        if largest > config_lib.MAX_BATCH:
+            print(f"note: {largest} worlds fit; verifying the configuration's bound of "
+                  f"{config_lib.MAX_BATCH} instead", file=sys.stderr)
+            largest = config_lib.MAX_BATCH
         est = {"per_world_bytes": per_world, "fixed_bytes": fixed, "fraction": args.fraction,
                "largest_batch": largest}
         print(json.dumps(est), flush=True)
@@ -113,4 +127,4 @@ def _run(compiled, fargs, dev, lock) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -24,6 +24,12 @@ class ConfigError(ValueError):
     """A bad configuration value; the message is one line naming the key."""
 
 
+# The most worlds one rollout takes: 2**24.  One 141 GB GPU holds about 6 M worlds of this
+# robot at once (15 kB each, benchmarks/RESULTS.md); above its memory budget a rollout runs in
+# chunks, so the bound guards against typing errors, not against memory.
+MAX_BATCH = 1 << 24
+
+
 @dataclass(frozen=True)
 class RunSettings:
     seconds: float = 10.0
@@ -35,8 +41,8 @@ class RunSettings:
     def validate(self):
         if not (0.0 < self.seconds <= 600.0):
             raise ValueError("seconds must be in (0, 600]")
-        if not (1 <= self.batch <= 1_000_000):
-            raise ValueError("batch must be in [1, 1000000]")
+        if not (1 <= self.batch <= MAX_BATCH):
+            raise ValueError(f"batch must be in [1, {MAX_BATCH}]")
         if self.seed < 0:
             raise ValueError("seed must be >= 0")
         if self.controller not in CONTROLLERS:

@@ -28,6 +28,7 @@ def test_defaults_build():
         ({"gait": {"speed": 3.0}}, "gait.speed"),
         ({"gaits": {}}, "gaits"),
         ({"run": {"batch": 0}}, "batch"),
+        ({"run": {"batch": config_lib.MAX_BATCH + 1}}, "batch"),
         ({"run": {"batch": 2.5}}, "run.batch"),
         ({"gait": {"speed_kmh": "fast"}}, "gait.speed_kmh"),
         ({"gait": {"speed_kmh": -1.0}}, "speed_kmh"),
@@ -44,6 +45,12 @@ def test_bad_values_name_the_key(data, key):
         config_lib.build(data)
     msg = str(err.value)
     assert key in msg and "\n" not in msg
+
+
+def test_batch_bound_is_inclusive():
+    # a GPU holds millions of worlds at once (chunks above that), so the bound is far above 1 M
+    assert config_lib.MAX_BATCH > 4_000_000
+    assert config_lib.build({"run": {"batch": config_lib.MAX_BATCH}}).run.batch == config_lib.MAX_BATCH
 
 
 def test_controller_value_out_of_bounds():
