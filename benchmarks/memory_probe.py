@@ -3,8 +3,8 @@
 For each batch: XLA's memory analysis of the compiled program (arguments, outputs, temporaries),
 the bytes per world, and, with ``--run``, the wall time of running the largest batch asked for.
 The bytes per world and the fixed bytes come from a straight line through the two largest
-batches; ``--verify-seconds S`` then compiles the largest batch that line says fits 90 % of the
-device (``--fraction``) and runs it for ``S`` seconds: a world's memory does not grow with the
+batches; ``--verify-seconds S`` then compiles the largest batch that line says fits the share
+``--fraction`` of the device (default: the rollout's own budget, ``sharding.MEMORY_FRACTION``) and runs it for ``S`` seconds: a world's memory does not grow with the
 horizon, since the scan carries one state per world.  (Above its memory budget ``bhr6p rollout``
 splits a batch into chunks by itself; ``$BHR6P_MEMORY_BUDGET_BYTES`` lowers the budget to see it.)
 
@@ -21,7 +21,7 @@ import jax
 
 import bhr6p_jax  # noqa: F401
 from bhr6p_jax import config as config_lib
-from bhr6p_jax.sim import runner
+from bhr6p_jax.sim import runner, sharding
 
 
 def main():
@@ -41,7 +41,8 @@ def _main():
     ap.add_argument("--run", action="store_true", help="run the largest batch once")
     ap.add_argument("--verify-seconds", type=float, default=0.0,
                     help="compile and run the estimated largest batch for this many seconds")
-    ap.add_argument("--fraction", type=float, default=0.9, help="share of the device's memory to fill")
+    ap.add_argument("--fraction", type=float, default=sharding.MEMORY_FRACTION,
+                    help="share of the device's memory to fill (default: the rollout's own budget)")
     ap.add_argument("--lock", help="hold this file lock while running on the device (beside other benchmarks)")
     args = ap.parse_args()
     dev = jax.devices()[0]
@@ -67,10 +68,10 @@ def _main():
                        temp_bytes=ma.temp_size_in_bytes, total_bytes=total, bytes_per_world=total / batch)
             if limit:
                 row["largest_batch_estimate"] = int(args.fraction * limit / (total / batch))
-        if args.run and batch == max(args.batches):
-            row.update(_run(compiled, fargs, dev, args.lock))
         rows.append(row)
-        print(json.dumps(row), flush=True)
+        print(json.dumps(row), flush=True)  # before running: an allocation that fails keeps this
+        if args.run and batch == max(args.batches):
+            print(json.dumps({"batch": batch, **_run(compiled, fargs, dev, args.lock)}), flush=True)
         del compiled, fargs
     fit = [r for r in rows if "total_bytes" in r]
     if len(fit) >= 2 and limit:
@@ -91,9 +92,10 @@ def _main():
             fn, fargs, _ = runner.prepare(cfg, info=False)
             t0 = time.perf_counter()
             compiled = fn.lower(*fargs).compile()
-            row = {"verify_batch": largest, "seconds": args.verify_seconds, "compile_s": time.perf_counter() - t0}
-            row.update(_run(compiled, fargs, dev, args.lock))
+            row = {"verify_batch": largest, "seconds": args.verify_seconds, "compile_s": time.perf_counter() - t0,
+                   "total_bytes": sharding.program_bytes(compiled)}
             print(json.dumps(row), flush=True)
+            print(json.dumps({"verify_batch": largest, **_run(compiled, fargs, dev, args.lock)}), flush=True)
             del compiled, fargs
 
 
@@ -116,8 +118,11 @@ class _locked:
 def _run(compiled, fargs, dev, lock) -> dict:
     with _locked(lock):
         t0 = time.perf_counter()
-        out = compiled(*fargs)
-        jax.block_until_ready(out)
+        try:
+            out = compiled(*fargs)
+            jax.block_until_ready(out)
+        except jax.errors.JaxRuntimeError as err:  # out of device memory: said in one line, measured rows kept
+            return {"run_error": str(err).strip().splitlines()[0]}
         row = {"run_s": time.perf_counter() - t0, "fallen": int(out.metrics.fallen.sum())}
         try:
             row["peak_bytes_in_use"] = (dev.memory_stats() or {}).get("peak_bytes_in_use")

@@ -150,6 +150,7 @@ def two_world_bytes(reference_sweep):
 def test_memory_plan_of_a_batch(unchunked):
     m = unchunked.memory
     assert m["devices"] == 1 and m["chunks"] == 1 and m["chunk_worlds"] == 6
+    assert m["estimated_from_worlds"] is None  # compiled whole: far below the probe size
     assert 0 < m["replicated_bytes_per_device"] < m["program_bytes_per_device"] <= m["budget_bytes_per_device"]
     assert m["largest_batch"] >= 6
 
@@ -160,6 +161,31 @@ def test_chunks_equal_one_batch(unchunked, two_world_bytes):
     chunked = runner.run(config_lib.build({}, OVERRIDES), show_progress=False, memory_budget_bytes=two_world_bytes)
     assert chunked.memory["chunks"] == 3 and chunked.memory["chunk_worlds"] == 2
     _assert_same_metrics(chunked.metrics, unchunked.metrics)
+
+
+def test_a_batch_above_the_probe_size_is_planned_from_a_smaller_program(unchunked, two_world_bytes, monkeypatch):
+    # Above PROBE_WORLDS_PER_DEVICE the whole batch is never compiled: the 2-world program is,
+    # its bytes per world scale the 6-world plan, and its chunks run the same worlds.
+    monkeypatch.setattr(sharding, "PROBE_WORLDS_PER_DEVICE", 2)
+    planned = runner.run(config_lib.build({}, OVERRIDES), show_progress=False, memory_budget_bytes=two_world_bytes)
+    m = planned.memory
+    assert m["estimated_from_worlds"] == 2 and m["chunks"] == 3 and m["chunk_worlds"] == 2
+    assert m["program_bytes_per_device"] > two_world_bytes  # the estimate of all 6 worlds
+    _assert_same_metrics(planned.metrics, unchunked.metrics)
+    # with room for all of them, one program of the 6 worlds runs, planned from the 2-world one
+    roomy = runner.run(config_lib.build({}, OVERRIDES), show_progress=False,
+                       memory_budget_bytes=4 * unchunked.memory["program_bytes_per_device"])
+    assert roomy.memory["estimated_from_worlds"] == 2 and roomy.memory["chunks"] == 1
+    _assert_same_metrics(roomy.metrics, unchunked.metrics)
+
+
+def test_scaled_plan_is_linear_in_worlds():
+    plan = sharding.MemoryPlan(worlds=8, devices=2, program_bytes=1000, replicated_bytes=200, budget_bytes=5000)
+    assert plan.per_world_bytes == 200.0
+    big = plan.scaled(60)  # 30 worlds per device
+    assert (big.program_bytes, big.replicated_bytes, big.per_world_bytes) == (200 + 200 * 30, 200, 200.0)
+    assert not big.fits and big.largest_batch() == 2 * ((5000 - 200) // 200)
+    assert plan.scaled(40).fits
 
 
 def test_cli_rollout_chunks_under_the_budget_variable(unchunked, two_world_bytes, monkeypatch, capsys):

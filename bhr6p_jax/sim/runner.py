@@ -168,8 +168,11 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
     The batch (padded to a multiple of the device count by repeating its last world) is
     compiled once; if that program needs more than ``memory_budget_bytes`` per device
     (default :func:`~bhr6p_jax.sim.sharding.memory_budget_bytes`), the worlds run in chunks
-    of the largest batch that fits, each by one program compiled for that size.  Padding is
-    dropped from the results, which do not depend on the chunking.
+    of the largest batch that fits, each by one program compiled for that size.  Above
+    :data:`~bhr6p_jax.sim.sharding.PROBE_WORLDS_PER_DEVICE` worlds per device the whole batch
+    is not compiled: a program of that many worlds is, and its memory per world extrapolated
+    to choose the chunk (whose own program is then measured too).  Padding is dropped from
+    the results, which do not depend on the chunking.
 
     Raises:
       ConfigError: not even one world per device fits the budget.
@@ -190,16 +193,35 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
         compile_s += c["seconds"]
         return program, sharding.measure(program, example, axes, mesh, budget)
 
-    compiled, whole = compile_for(chunk, label)
-    measured = whole
-    while not measured.fits:
-        smaller = min(measured.largest_batch(), chunk - n_dev)
+    def smaller_chunk(measured: sharding.MemoryPlan, size: int) -> int:
+        smaller = min(measured.largest_batch(), size - n_dev)
         if smaller < n_dev:
             raise ConfigError(
                 f"memory: one world per device needs about {measured.per_world_bytes / 2**20:.1f} MiB "
                 f"besides {measured.replicated_bytes / 2**20:.1f} MiB shared, over the budget of "
                 f"{budget / 2**20:.1f} MiB per device ({sharding.BUDGET_ENV} sets it)")
-        chunk = smaller
+        return smaller
+
+    probe = sharding.PROBE_WORLDS_PER_DEVICE * n_dev
+    estimated_from = None
+    if chunk > probe:
+        probe_program, probe_plan = compile_for(probe, f"compiling rollout ({probe} worlds x {secs:g} s) "
+                                                       f"to measure its memory")
+        whole = probe_plan.scaled(chunk)
+        estimated_from = probe
+        if not whole.fits:
+            chunk = smaller_chunk(whole, chunk)
+        if chunk == probe:
+            compiled, measured = probe_program, probe_plan
+        else:
+            del probe_program
+            compiled, measured = compile_for(chunk, label if whole.fits else
+                                             f"compiling rollout in chunks of {chunk} worlds")
+    else:
+        compiled, whole = compile_for(chunk, label)
+        measured = whole
+    while not measured.fits:
+        chunk = smaller_chunk(measured, chunk)
         compiled, measured = compile_for(chunk, f"compiling rollout in chunks of {chunk} worlds")
     starts = range(0, batch, chunk)
     parts = []
@@ -213,7 +235,7 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
     metrics = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
     traces = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
     terrain_info = {k: np.asarray(v) for k, v in world_info.items() if not k.startswith("piece_")}
-    memory = {**whole.as_dict(), "chunk_worlds": chunk, "chunks": len(starts)}
+    memory = {**whole.as_dict(), "chunk_worlds": chunk, "chunks": len(starts), "estimated_from_worlds": estimated_from}
     return Result(metrics, traces, compile_s, r["seconds"], cfg, terrain_info, memory)
 
 

@@ -31,8 +31,16 @@ from bhr6p_jax.config import ConfigError
 
 WORLD_AXIS = "worlds"
 # Share of a device's memory one rollout program may plan for; the rest is headroom for the
-# runtime, fragmentation and the arrays kept between chunks.
-MEMORY_FRACTION = 0.8
+# runtime, fragmentation and the arrays kept between chunks.  On one H200 a program planned at
+# 78 % of the allocator's limit compiled but could not get its 78.5 GiB block of temporaries
+# (the compile's autotuning had left the allocator fragmented; benchmarks/RESULTS.md); chunks
+# of half the memory are still millions of worlds, past where throughput stops growing.
+MEMORY_FRACTION = 0.5
+# Batches above this many worlds per device are not compiled whole to learn their memory: a
+# program of this size is compiled first and its bytes per world extrapolated (compiling a
+# batch far above the device's memory fails on GPU, where XLA autotunes on buffers of the
+# program's own sizes).
+PROBE_WORLDS_PER_DEVICE = 65536
 BUDGET_ENV = "BHR6P_MEMORY_BUDGET_BYTES"
 
 
@@ -193,6 +201,12 @@ class MemoryPlan(NamedTuple):
     @property
     def fits(self) -> bool:
         return self.program_bytes <= self.budget_bytes
+
+    def scaled(self, worlds: int) -> "MemoryPlan":
+        """The plan of ``worlds`` worlds extrapolated from this one: the same replicated bytes
+        and bytes per world (an estimate; the chunk actually run is compiled and measured)."""
+        program = self.replicated_bytes + math.ceil(self.per_world_bytes * worlds / self.devices)
+        return MemoryPlan(worlds, self.devices, program, self.replicated_bytes, self.budget_bytes)
 
     def largest_batch(self) -> int:
         """The most worlds (a multiple of the device count) whose program fits the budget; 0 if
