@@ -31,10 +31,11 @@ from bhr6p_jax.config import ConfigError
 
 WORLD_AXIS = "worlds"
 # Share of a device's memory one rollout program may plan for; the rest is headroom for the
-# runtime, fragmentation and the arrays kept between chunks.  On one H200 a program planned at
-# 78 % of the allocator's limit compiled but could not get its 78.5 GiB block of temporaries
-# (the compile's autotuning had left the allocator fragmented; benchmarks/RESULTS.md); chunks
-# of half the memory are still millions of worlds, past where throughput stops growing.
+# runtime, fragmentation, the arrays kept between chunks, the buffers XLA's GPU autotuner
+# allocates beside the placed arguments while compiling, and other processes on the card.  On
+# one shared H200 a program planned at 78 % of the allocator's limit compiled but could not get
+# its 78.5 GiB of temporaries (benchmarks/RESULTS.md); chunks of half the memory are still
+# millions of worlds, past where throughput stops growing.
 MEMORY_FRACTION = 0.5
 # Batches above this many worlds per device are not compiled whole to learn their memory: a
 # program of this size is compiled first and its bytes per world extrapolated (compiling a
