@@ -4,8 +4,9 @@ For each batch: XLA's memory analysis of the compiled program (arguments, output
 the bytes per world, and, with ``--run``, the wall time of running the largest batch asked for.
 The bytes per world and the fixed bytes come from a straight line through the two largest
 batches; ``--verify-seconds S`` then compiles the largest batch that line says fits the share
-``--fraction`` of the device (default: the rollout's own budget, ``sharding.MEMORY_FRACTION``) and runs it for ``S`` seconds: a world's memory does not grow with the
-horizon, since the scan carries one state per world.  (Above its memory budget ``bhr6p rollout``
+``--fraction`` of the device (default: the rollout's own budget, ``sharding.MEMORY_FRACTION``)
+and runs it for ``S`` seconds: a world's memory does not grow with the horizon, since the scan
+carries one state per world.  (Above its memory budget ``bhr6p rollout``
 splits a batch into chunks by itself; ``$BHR6P_MEMORY_BUDGET_BYTES`` lowers the budget to see it.)
 
     python benchmarks/memory_probe.py --batches 16384 65536 --seconds 10 --run --verify-seconds 1

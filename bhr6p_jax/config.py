@@ -24,9 +24,9 @@ class ConfigError(ValueError):
     """A bad configuration value; the message is one line naming the key."""
 
 
-# The most worlds one rollout takes: 2**24.  One 141 GB GPU holds about 6 M worlds of this
-# robot at once (15 kB each, benchmarks/RESULTS.md); above its memory budget a rollout runs in
-# chunks, so the bound guards against typing errors, not against memory.
+# The most worlds one rollout takes: 2**24.  A world's program is about 15 kB on a GPU, so one
+# card's memory is millions of worlds (benchmarks/RESULTS.md), and above its memory budget a
+# rollout runs in chunks: the bound guards against typing errors, not against memory.
 MAX_BATCH = 1 << 24
 
 
