@@ -36,7 +36,7 @@ def main() -> int:
     args = ap.parse_args()
     try:
         datas = [config_lib.load_yaml(p) for p in args.configs]
-        first = datas[0].get("run", {}) if isinstance(datas[0], dict) else {}
+        first = datas[0].get("run", {})  # load_yaml returns a mapping or raises ConfigError
         over = {"run.batch": args.worlds, "run.seed": args.seed}
         if args.seconds is not None:
             over["run.seconds"] = args.seconds

@@ -135,4 +135,3 @@ def test_cpu_scheduler_flag_is_added_once_and_never_over_the_users():
     other = {"JAX_PLATFORMS": "cuda"}
     bhr6p_jax._cpu_xla_flags(other)
     assert "XLA_FLAGS" not in other
-
