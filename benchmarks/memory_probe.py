@@ -6,7 +6,8 @@ The bytes per world and the fixed bytes come from a straight line through the tw
 batches; ``--verify-seconds S`` then compiles the largest batch that line says fits the share
 ``--fraction`` of the device (default: the rollout's own budget, ``sharding.MEMORY_FRACTION``)
 and runs it for ``S`` seconds: a world's memory does not grow with the horizon, since the scan
-carries one state per world.  (Above its memory budget ``bhr6p rollout``
+carries one state per world.  The limit is the allocator's on a GPU; a CPU reports none, so
+there ``--limit-bytes`` gives the memory to plan against.  (Above its memory budget ``bhr6p rollout``
 splits a batch into chunks by itself; ``$BHR6P_MEMORY_BUDGET_BYTES`` lowers the budget to see it.)
 
     python benchmarks/memory_probe.py --batches 16384 65536 --seconds 10 --run --verify-seconds 1
@@ -44,16 +45,23 @@ def _main():
                     help="compile and run the estimated largest batch for this many seconds")
     ap.add_argument("--fraction", type=float, default=sharding.MEMORY_FRACTION,
                     help="share of the device's memory to fill (default: the rollout's own budget)")
+    ap.add_argument("--limit-bytes", type=float,
+                    help="memory to plan against (default: the device allocator's limit; a CPU reports none)")
     ap.add_argument("--lock", help="hold this file lock while running on the device (beside other benchmarks)")
     args = ap.parse_args()
+    if args.limit_bytes is not None and not args.limit_bytes > 0:
+        raise config_lib.ConfigError(f"--limit-bytes must be positive, got {args.limit_bytes}")
+    if not 0 < args.fraction <= 1:
+        raise config_lib.ConfigError(f"--fraction must lie in (0, 1], got {args.fraction}")
     dev = jax.devices()[0]
     stats = {}
     try:
         stats = dev.memory_stats() or {}
     except Exception:  # noqa: BLE001 - CPU reports none
         pass
-    limit = stats.get("bytes_limit")
-    print(json.dumps({"device": f"{dev.platform} {dev.device_kind}", "bytes_limit": limit}), flush=True)
+    limit = int(args.limit_bytes) if args.limit_bytes is not None else stats.get("bytes_limit")
+    print(json.dumps({"device": f"{dev.platform} {dev.device_kind}", "bytes_limit": limit,
+                      "limit_from": "--limit-bytes" if args.limit_bytes is not None else "device"}), flush=True)
     rows = []
     for batch in args.batches:
         cfg = config_lib.build({}, {"run.batch": batch, "run.seconds": args.seconds, "run.terrain": args.terrain,
