@@ -84,6 +84,15 @@ def test_cli_missing_file_and_bad_flag(tmp_path):
     assert res.returncode == 2 and "speed_kmh" in res.stderr and "Traceback" not in res.stderr
 
 
+
+def test_memory_probe_bad_limits_are_one_line():
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "memory_probe.py"
+    for flag, value in (("--limit-bytes", "-1"), ("--fraction", "1.5")):
+        res = subprocess.run([sys.executable, str(script), flag, value], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2 and res.stderr.startswith(f"error: {flag}") and "Traceback" not in res.stderr
+
 def test_paper_config_is_valid_and_matches_defaults():
     from pathlib import Path
 
