@@ -49,8 +49,8 @@ def _main():
                     help="memory to plan against (default: the device allocator's limit; a CPU reports none)")
     ap.add_argument("--lock", help="hold this file lock while running on the device (beside other benchmarks)")
     args = ap.parse_args()
-    if args.limit_bytes is not None and not args.limit_bytes > 0:
-        raise config_lib.ConfigError(f"--limit-bytes must be positive, got {args.limit_bytes}")
+    if args.limit_bytes is not None and not 0 < args.limit_bytes < float("inf"):
+        raise config_lib.ConfigError(f"--limit-bytes must be a positive number, got {args.limit_bytes}")
     if not 0 < args.fraction <= 1:
         raise config_lib.ConfigError(f"--fraction must lie in (0, 1], got {args.fraction}")
     dev = jax.devices()[0]
@@ -62,6 +62,9 @@ def _main():
     limit = int(args.limit_bytes) if args.limit_bytes is not None else stats.get("bytes_limit")
     print(json.dumps({"device": f"{dev.platform} {dev.device_kind}", "bytes_limit": limit,
                       "limit_from": "--limit-bytes" if args.limit_bytes is not None else "device"}), flush=True)
+    if args.verify_seconds > 0 and not limit:
+        raise config_lib.ConfigError(f"--verify-seconds needs a memory limit and {dev.platform} reports none: "
+                                     "give --limit-bytes")
     rows = []
     for batch in args.batches:
         cfg = config_lib.build({}, {"run.batch": batch, "run.seconds": args.seconds, "run.terrain": args.terrain,

@@ -1,4 +1,5 @@
 """Configuration validation: one clear error line naming the key, exit code 2."""
+import os
 import subprocess
 import sys
 import textwrap
@@ -89,8 +90,10 @@ def test_memory_probe_bad_limits_are_one_line():
     from pathlib import Path
 
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "memory_probe.py"
-    for flag, value in (("--limit-bytes", "-1"), ("--fraction", "1.5")):
-        res = subprocess.run([sys.executable, str(script), flag, value], capture_output=True, text=True, timeout=120)
+    # a CPU reports no allocator limit: verifying the largest batch there needs one stated
+    for flag, value in (("--limit-bytes", "-1"), ("--fraction", "1.5"), ("--verify-seconds", "0.1")):
+        res = subprocess.run([sys.executable, str(script), flag, value], capture_output=True, text=True, timeout=120,
+                             env={**os.environ, "JAX_PLATFORMS": "cpu"})
         assert res.returncode == 2 and res.stderr.startswith(f"error: {flag}") and "Traceback" not in res.stderr
 
 def test_paper_config_is_valid_and_matches_defaults():
