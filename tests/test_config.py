@@ -85,7 +85,6 @@ def test_cli_missing_file_and_bad_flag(tmp_path):
     assert res.returncode == 2 and "speed_kmh" in res.stderr and "Traceback" not in res.stderr
 
 
-
 def test_memory_probe_bad_limits_are_one_line():
     from pathlib import Path
 
@@ -95,6 +94,7 @@ def test_memory_probe_bad_limits_are_one_line():
         res = subprocess.run([sys.executable, str(script), flag, value], capture_output=True, text=True, timeout=120,
                              env={**os.environ, "JAX_PLATFORMS": "cpu"})
         assert res.returncode == 2 and res.stderr.startswith(f"error: {flag}") and "Traceback" not in res.stderr
+
 
 def test_paper_config_is_valid_and_matches_defaults():
     from pathlib import Path
