@@ -61,11 +61,18 @@ controller:
   compliance.roll.d2: 2000
   compliance.roll.q: [75000, 2.500000e+10, 1]
   compliance.roll.r: 1
+  # Output clamps (m, rad) of the public BHR-6P walking code: 2 cm and 5 deg per controller,
+  # 4 cm and 0.3 rad on the summed adjustment.
+  holding.clamp_z_m: 0.02
+  holding.clamp_angle_rad: 0.0872665
+  compliance.clamp_z_m: 0.02
+  compliance.clamp_angle_rad: 0.0872665
   vsa.kp1: 720
   vsa.kd1: 12
   vsa.kp2: 900
   vsa.kd2: 60
   vsa.m2: 1
+  vsa.clamp_z_m: 0.02
   balance.pitch.l_m: 0.8
   balance.pitch.t_s: 0.1
   balance.pitch.q: [100, 30, 10]
@@ -77,3 +84,5 @@ controller:
   fuzzy.h_breakpoints: [0, 0.1, 0.3, 0.6, 1]
   fuzzy.f_breakpoints: [0, 0.15, 0.4, 0.7, 1]
   fuzzy.k_breakpoints: [0, 0.25, 0.5, 0.75, 1]
+  clamp.z_m: 0.04
+  clamp.angle_rad: 0.3

@@ -605,11 +605,12 @@ def test_hierarchy_runs_finite_and_weights(gait_run):
     single_support = np.asarray(obs.wrench_des[..., 0]) > 0.95 * WEIGHT_N
     assert info["k_h"][swing].min() > 0.95 and info["k_h"][single_support].max() < 0.05
     total = info["holding"] + info["vsa"] + info["compliance"] + info["balance"]
-    lim = np.array([HIER_CFG.clamp_z_m, HIER_CFG.clamp_angle_rad, HIER_CFG.clamp_angle_rad])
+    clamp = HIER_PARAMS.clamp
+    lim = np.array([clamp.z_m, clamp.angle_rad, clamp.angle_rad])
     np.testing.assert_allclose(adj, np.clip(total, -lim, lim), atol=1e-7)
     # VSA acts on height only, within its clamp.
     np.testing.assert_array_equal(info["vsa"][..., 1:], 0.0)
-    assert np.abs(info["vsa"][..., 0]).max() <= vsa_lib.DZ_LIMIT_M + 1e-7
+    assert np.abs(info["vsa"][..., 0]).max() <= float(HIER_PARAMS.vsa.clamp_z_m) + 1e-7
     assert np.abs(info["holding"]).max() > 1e-4 and np.abs(info["compliance"]).max() > 1e-5
     assert np.abs(info["balance"]).max() > 1e-5
 
@@ -653,6 +654,44 @@ def test_hierarchy_lock_from_k_c_and_vsa_slot():
     assert float(new_state.vsa) == 1.0
     with pytest.raises(ValueError, match="lock"):
         hier.HierarchyConfig(lock="sometimes")
+
+
+# Clamps tighter than what the synthetic gait reaches with the defaults (holding z 1.7 mm,
+# holding pitch 8.5 mrad, compliance z 6.4 mm, VSA 2 cm, summed z 2.1 cm, summed pitch 8.5 mrad).
+TIGHT_CLAMPS = {"holding.clamp_z_m": 0.001, "holding.clamp_angle_rad": 0.004,
+                "compliance.clamp_z_m": 0.003, "vsa.clamp_z_m": 0.01,
+                "clamp.z_m": 0.008, "clamp.angle_rad": 0.006}
+CLAMP_ATOL = 1e-7
+
+
+def test_clamps_are_parameters(gait_run):
+    """Every clamp is a parameter leaf: the defaults exceed the tight values, the run with
+    them stays inside, and d(adjustment)/d(clamp.z_m) is +-1 where the summed clamp binds."""
+    obs, adj, info, hold_y = gait_run
+    params = pm.replace_dotted(HIER_PARAMS, TIGHT_CLAMPS)
+    t_adj, t_info, t_hold_y = hier_rollout(params, HIER.init(params), obs)
+    checks = [  # (default run, tight run, clamp)
+        (hold_y[..., 0], t_hold_y[..., 0], "holding.clamp_z_m"),
+        (hold_y[..., 1:], t_hold_y[..., 1:], "holding.clamp_angle_rad"),
+        (info["compliance"][..., 0], t_info["compliance"][..., 0], "compliance.clamp_z_m"),
+        (info["vsa"][..., 0], t_info["vsa"][..., 0], "vsa.clamp_z_m"),
+        (adj[..., 0], t_adj[..., 0], "clamp.z_m"),
+        (adj[..., 1:], t_adj[..., 1:], "clamp.angle_rad"),
+    ]
+    for default, tight, name in checks:
+        limit = TIGHT_CLAMPS[name]
+        assert np.abs(default).max() > 1.2 * limit, name
+        assert np.abs(np.asarray(tight)).max() <= limit + CLAMP_ATOL, name
+
+    def summed_z(z_m):
+        p = params._replace(clamp=params.clamp._replace(z_m=z_m))
+        return jnp.sum(hier_rollout(p, HIER.init(params), obs)[0][..., 0])
+
+    z = jnp.asarray(TIGHT_CLAMPS["clamp.z_m"], jnp.float32)
+    total_z = np.asarray(t_info["holding"] + t_info["vsa"] + t_info["compliance"] + t_info["balance"])[..., 0]
+    expected = np.sum(total_z > float(z)) - np.sum(total_z < -float(z))
+    assert expected != 0
+    np.testing.assert_allclose(float(jax.grad(summed_z)(z)), expected, rtol=1e-6)
 
 
 def test_position_controller_is_zero():

@@ -71,7 +71,7 @@ def run_controller(params, obs, n_steps: int):
 
 
 def analytic_step(params, t_s):
-    p = [float(v) for v in params]
+    p = [float(v) for v in params[:5]]
     kp1, kd1, kp2, kd2, m2 = p
     num = np.trim_zeros([kd1, kp1], "f")
     _, y = scipy.signal.step((num, [m2, kd2, kp2]), T=np.concatenate([[0.0], t_s]))
@@ -319,7 +319,9 @@ def test_controller_vmaps_over_worlds_and_params():
     q = stand_lifted_q(0.04)
     obs = jax.tree_util.tree_map(lambda v: jnp.stack([v] * 4),
                                  make_obs([1, 0, 0, 0], q, [0.05, 0.0]))
-    params = vsa.VsaParams(*(jnp.linspace(0.5, 1.0, 4) * v for v in vsa.VsaParams()))
+    gains = vsa.VsaParams()[:5]
+    params = vsa.VsaParams(*(jnp.linspace(0.5, 1.0, 4) * v for v in gains),
+                           clamp_z_m=jnp.full(4, vsa.DZ_LIMIT_M))
     state = jax.vmap(CONTROLLER.init)(params)
     adj, state = jax.jit(jax.vmap(CONTROLLER.step, in_axes=(0, 0, 0, None)))(
         params, state, obs, DT_S)

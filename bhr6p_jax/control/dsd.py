@@ -58,7 +58,9 @@ any parameters.  The closed loop of Eq. (4) is a second-order low-pass without
 zeros and does the opposite (holding z: t10 2.6 ms, t90 41.4 ms; spring-damper of
 equal DC compliance and t50 = 13.0 ms: t10 2.0 ms, t90 43.3 ms); see the tests.
 
-Outputs are clamped (±0.02 m, ±5 deg by default) with anti-windup.
+Outputs are clamped with anti-windup to ``±clamp_z_m`` and ``±clamp_angle_rad``
+(parameters, 0.02 m and 5 deg by default as in the public BHR-6P walking code; on
+a blind 4 cm step the 2 cm clamp binds, see ``benchmarks/RESULTS.md``).
 """
 from __future__ import annotations
 
@@ -93,19 +95,28 @@ class DsdParams(NamedTuple):
     r: jnp.ndarray
 
 
+DEFAULT_CLAMP_Z_M = 0.02  # ankle adjustment clamps of the public BHR-6P walking code
+DEFAULT_CLAMP_ANGLE_RAD = float(np.deg2rad(5.0))
+
+
 class AdmittanceParams(NamedTuple):
-    """Holding or Compliance parameters: one :class:`DsdParams` per axis (both legs)."""
+    """Holding or Compliance parameters: one :class:`DsdParams` per axis (both legs),
+    and the output clamps ``clamp_z_m`` (m) and ``clamp_angle_rad`` (pitch and roll, rad)."""
 
     z: DsdParams
     pitch: DsdParams
     roll: DsdParams
+    clamp_z_m: jnp.ndarray = jnp.asarray(DEFAULT_CLAMP_Z_M)
+    clamp_angle_rad: jnp.ndarray = jnp.asarray(DEFAULT_CLAMP_ANGLE_RAD)
 
 
 class AdmittanceState(NamedTuple):
     """gains (3, 3): ``[k1, k2, k3]`` per axis (z, pitch, roll), fixed by ``init``;
+    limits (3,): output clamps ``[z_m, pitch_rad, roll_rad]``, fixed by ``init``;
     y, y_dot (2, 3): ankle adjustment per leg and axis and its rate."""
 
     gains: jnp.ndarray
+    limits: jnp.ndarray
     y: jnp.ndarray
     y_dot: jnp.ndarray
 
@@ -114,20 +125,12 @@ class AdmittanceState(NamedTuple):
 class AdmittanceConfig:
     """Static settings of an admittance controller.
 
-    clamp_z_m, clamp_angle_rad: output limits (the filter state is clipped with
-      anti-windup).
     lock_on_support: when used alone as a :class:`Controller`, freeze the state
       of a leg while ``obs.support_planned`` is 1 (Holding).  The hierarchy passes
       its own lock weight instead.
     """
 
-    clamp_z_m: float = 0.02
-    clamp_angle_rad: float = float(np.deg2rad(5.0))
     lock_on_support: bool = False
-
-    @property
-    def limits(self):
-        return jnp.asarray([self.clamp_z_m, self.clamp_angle_rad, self.clamp_angle_rad])
 
 
 HOLDING_CONFIG = AdmittanceConfig(lock_on_support=True)
@@ -148,7 +151,8 @@ def default_holding_params() -> AdmittanceParams:
     K2=20 N/m, D2=2e4 N s/m); torque axes with the same ratios on a 0.1 m lever."""
     rot = dsd_axis_params(2e4, 15.0, 0.2, 200.0, (1e5, 5e9, 1.0))
     return AdmittanceParams(
-        z=dsd_axis_params(2e6, 1500.0, 20.0, 2e4, (50.0, 5e9, 1.0)), pitch=rot, roll=rot
+        z=dsd_axis_params(2e6, 1500.0, 20.0, 2e4, (50.0, 5e9, 1.0)), pitch=rot, roll=rot,
+        clamp_z_m=_f(DEFAULT_CLAMP_Z_M), clamp_angle_rad=_f(DEFAULT_CLAMP_ANGLE_RAD),
     )
 
 
@@ -157,7 +161,8 @@ def default_compliance_params() -> AdmittanceParams:
     paper) and weights giving a ~4x stiffer, ~2x faster closed loop."""
     rot = dsd_axis_params(2e5, 150.0, 2.0, 2000.0, (7.5e4, 2.5e10, 1.0))
     return AdmittanceParams(
-        z=dsd_axis_params(2e7, 1.5e4, 200.0, 2e5, (16.0, 2.5e10, 1.0)), pitch=rot, roll=rot
+        z=dsd_axis_params(2e7, 1.5e4, 200.0, 2e5, (16.0, 2.5e10, 1.0)), pitch=rot, roll=rot,
+        clamp_z_m=_f(DEFAULT_CLAMP_Z_M), clamp_angle_rad=_f(DEFAULT_CLAMP_ANGLE_RAD),
     )
 
 
@@ -204,20 +209,27 @@ def dc_compliance(gains):
     return gains[..., 0] / gains[..., 1]
 
 
+def admittance_limits(params: AdmittanceParams):
+    """(3,) output clamps ``[clamp_z_m, clamp_angle_rad, clamp_angle_rad]``."""
+    z = jnp.asarray(params.clamp_z_m)
+    angle = jnp.asarray(params.clamp_angle_rad).astype(z.dtype)
+    return jnp.stack([z, angle, angle])
+
+
 def admittance_init(params: AdmittanceParams) -> AdmittanceState:
     gains = admittance_gains(params)
     zeros = jnp.zeros((N_LEGS, 3), gains.dtype)
-    return AdmittanceState(gains=gains, y=zeros, y_dot=zeros)
+    limits = admittance_limits(params).astype(gains.dtype)
+    return AdmittanceState(gains=gains, limits=limits, y=zeros, y_dot=zeros)
 
 
-def admittance_update(state: AdmittanceState, force_error, dt_s, cfg: AdmittanceConfig, lock=0.0):
+def admittance_update(state: AdmittanceState, force_error, dt_s, lock=0.0):
     """One exact step of Eq. (4) for both legs.
 
     Args:
       state: :class:`AdmittanceState`.
       force_error: (2, 3) ``F_rel - F_d`` per leg, ``[Fz_n, tau_y_nm, tau_x_nm]``.
       dt_s: control period (s).
-      cfg: :class:`AdmittanceConfig` (clamps).
       lock: (2,) or scalar in [0, 1].  The new state is
         ``lock * old + (1 - lock) * updated``: 1 freezes the adjustment (Holding on
         a support leg), 0 runs the filter, values between blend smoothly so the
@@ -230,11 +242,11 @@ def admittance_update(state: AdmittanceState, force_error, dt_s, cfg: Admittance
     phi, gamma = _filters.companion_zoh(g[:, 1], g[:, 2], dt_s)
     w = g[:, 0] * force_error
     y, v = _filters.second_order_update(state.y, state.y_dot, w, phi, gamma)
-    y, v = _filters.clamp_with_antiwindup(y, v, cfg.limits.astype(y.dtype))
+    y, v = _filters.clamp_with_antiwindup(y, v, state.limits.astype(y.dtype))
     lock = jnp.broadcast_to(jnp.asarray(lock, y.dtype), (N_LEGS,))[:, None]
     y = lock * state.y + (1.0 - lock) * y
     v = lock * state.y_dot + (1.0 - lock) * v
-    return y, AdmittanceState(gains=g, y=y, y_dot=v)
+    return y, AdmittanceState(gains=g, limits=state.limits, y=y, y_dot=v)
 
 
 def admittance_controller(cfg: AdmittanceConfig = COMPLIANCE_CONFIG) -> Controller:
@@ -243,7 +255,7 @@ def admittance_controller(cfg: AdmittanceConfig = COMPLIANCE_CONFIG) -> Controll
     def step(params, state, obs: Obs, dt_s):
         del params  # the gains were fixed by init and travel in the state
         lock = obs.support_planned if cfg.lock_on_support else 0.0
-        return admittance_update(state, obs.wrench - obs.wrench_des, dt_s, cfg, lock)
+        return admittance_update(state, obs.wrench - obs.wrench_des, dt_s, lock)
 
     return Controller(init=admittance_init, step=step)
 

@@ -9,7 +9,9 @@ Per leg (0 = left, 1 = right), every control period:
 3. Support group: Compliance (Eq. 4) + Balance (Eq. 17,
    :mod:`~bhr6p_jax.control.balance`), weighted by ``K_C``.
 4. ``adjustment = K_H (holding + vsa) + K_C (compliance + balance)``, clamped to
-   ``±clamp_z_m`` and ``±clamp_angle_rad``.
+   ``±clamp.z_m`` and ``±clamp.angle_rad`` (parameters, 0.04 m and 0.3 rad by
+   default; each component has its own clamp too: ``holding.clamp_z_m``,
+   ``compliance.clamp_angle_rad``, ``vsa.clamp_z_m``, ...).
 
 **Holding lock (Sec. II-C).**  When a leg becomes support, Holding freezes its
 adjustment: its state update is blended as ``lock * old + (1 - lock) * new``.
@@ -48,14 +50,23 @@ from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.control.vsa import VsaConfig, VsaParams, vsa_controller
 
 
+class SumClampParams(NamedTuple):
+    """Clamp of the summed adjustment (step 4): ``z_m`` (m), ``angle_rad`` (pitch and roll)."""
+
+    z_m: jnp.ndarray = jnp.asarray(0.04)
+    angle_rad: jnp.ndarray = jnp.asarray(0.3)
+
+
 class HierarchyParams(NamedTuple):
-    """All tunable parameters, one pytree: ``holding.z.k1``, ``balance.pitch.t_s``, ..."""
+    """All tunable parameters, one pytree: ``holding.z.k1``, ``balance.pitch.t_s``, ...,
+    ``clamp.z_m``."""
 
     holding: _dsd.AdmittanceParams
     compliance: _dsd.AdmittanceParams
     vsa: Any
     balance: _balance.BalanceParams
     fuzzy: _fuzzy.FuzzyParams
+    clamp: SumClampParams = SumClampParams()
 
 
 class HierarchyState(NamedTuple):
@@ -69,22 +80,18 @@ class HierarchyState(NamedTuple):
 class HierarchyConfig:
     """Static configuration.
 
-    holding, compliance, balance, fuzzy: the components' configs (the holding lock
-      is decided here, not by ``holding.lock_on_support``).
+    balance, fuzzy: the components' configs (the holding lock is decided here).
     vsa: the VSA component's static config (given to its factory).
     lock: "support_planned" or "k_c" (see module docstring); lock_k_c_range: ramp.
-    clamp_z_m, clamp_angle_rad: clamp of the summed adjustment.
+    The clamps are parameters (:class:`SumClampParams` and the components'), so a
+    sweep or the tuner can move them without a new compile.
     """
 
-    holding: _dsd.AdmittanceConfig = field(default_factory=_dsd.AdmittanceConfig)
-    compliance: _dsd.AdmittanceConfig = field(default_factory=_dsd.AdmittanceConfig)
     balance: _balance.BalanceConfig = field(default_factory=_balance.BalanceConfig)
     fuzzy: _fuzzy.FuzzyConfig = field(default_factory=_fuzzy.FuzzyConfig)
     vsa: Any = None
     lock: str = "support_planned"
     lock_k_c_range: tuple[float, float] = (0.6, 0.9)
-    clamp_z_m: float = 0.04
-    clamp_angle_rad: float = 0.3
 
     def __post_init__(self):
         if self.lock not in ("support_planned", "k_c"):
@@ -103,7 +110,16 @@ def default_hierarchy_params(cfg: HierarchyConfig = HierarchyConfig()) -> Hierar
         vsa=_vsa_component(cfg)[1],
         balance=_balance.default_balance_params(),
         fuzzy=_fuzzy.default_fuzzy_params(),
+        clamp=SumClampParams(jnp.asarray(0.04, jnp.result_type(float)),
+                             jnp.asarray(0.3, jnp.result_type(float))),
     )
+
+
+def sum_clamp_limits(clamp: SumClampParams):
+    """(3,) clamp of the summed adjustment ``[z_m, angle_rad, angle_rad]``."""
+    z = jnp.asarray(clamp.z_m)
+    angle = jnp.asarray(clamp.angle_rad).astype(z.dtype)
+    return jnp.stack([z, angle, angle])
 
 
 def holding_lock(cfg: HierarchyConfig, obs: Obs, k_c):
@@ -124,7 +140,6 @@ def hierarchy_step_with_info(
     (2, 3 each) whose sum is the adjustment before the final clamp.
     """
     vsa = vsa if vsa is not None else _vsa_component(cfg)[0]
-    limits = np.array([cfg.clamp_z_m, cfg.clamp_angle_rad, cfg.clamp_angle_rad])
 
     def step_with_info(params: HierarchyParams, state: HierarchyState, obs: Obs, dt_s):
         k_h, k_c = _fuzzy.transition_weights(
@@ -132,8 +147,8 @@ def hierarchy_step_with_info(
         )
         lock = holding_lock(cfg, obs, k_c)
         force_error = obs.wrench - obs.wrench_des
-        hold, hold_state = _dsd.admittance_update(state.holding, force_error, dt_s, cfg.holding, lock)
-        comp, comp_state = _dsd.admittance_update(state.compliance, force_error, dt_s, cfg.compliance)
+        hold, hold_state = _dsd.admittance_update(state.holding, force_error, dt_s, lock)
+        comp, comp_state = _dsd.admittance_update(state.compliance, force_error, dt_s)
         vsa_adj, vsa_state = vsa.step(params.vsa, state.vsa, obs, dt_s)
         bal, bal_state = _balance.balance_update(
             state.balance, _balance.zmp_error(obs, cfg.balance), dt_s, cfg.balance
@@ -144,7 +159,7 @@ def hierarchy_step_with_info(
             holding=wh * hold, vsa=wh * vsa_adj, compliance=wc * comp, balance=wc * bal,
         )
         total = info["holding"] + info["vsa"] + info["compliance"] + info["balance"]
-        lim = jnp.asarray(limits, total.dtype)
+        lim = sum_clamp_limits(params.clamp).astype(total.dtype)
         adjustment = jnp.clip(total, -lim, lim)
         new_state = HierarchyState(hold_state, comp_state, vsa_state, bal_state)
         return adjustment, new_state, info

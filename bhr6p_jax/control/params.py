@@ -11,8 +11,9 @@ springs and dampers (keeping the paper's ratios reachable) and two decades for t
 LQR weights.  Only ratios ``q/r`` matter to an LQR gain, so tuning ``q`` with ``r``
 fixed loses nothing.  The ``vsa.*`` entries cover the fields of
 :class:`~bhr6p_jax.control.vsa.VsaParams` (one decade around its defaults; only
-the ratios of the five gains matter there too), ready for when the VSA is wired
-into the hierarchy.
+the ratios of the five gains matter there too).  The clamps (``holding.clamp_z_m``,
+``compliance.clamp_angle_rad``, ``vsa.clamp_z_m``, ``clamp.z_m`` of the summed
+adjustment, ...) are linear ranges from 5 mm / 1 deg to 8 cm / 20 deg.
 """
 from __future__ import annotations
 
@@ -117,6 +118,11 @@ _HOLD_ROT = _dsd_bounds(2e4, 15.0, 0.2, 200.0, (1e3, 5e7, 1e-3), (1e7, 5e11, 1e3
 _COMP_Z = _dsd_bounds(2e7, 1.5e4, 200.0, 2e5, (0.16, 2.5e8, 1e-3), (1.6e3, 2.5e12, 1e3))
 _COMP_ROT = _dsd_bounds(2e5, 150.0, 2.0, 2000.0, (750.0, 2.5e8, 1e-3), (7.5e6, 2.5e12, 1e3))
 
+# Output clamps (m, rad): from 5 mm and 1 deg, which leave the controllers almost nothing,
+# to 8 cm and 20 deg, beyond a 4 cm step and the 5-deg slopes of Table II.
+_CLAMP_Z = (0.005, 0.08, "linear")
+_CLAMP_ANGLE = (float(np.deg2rad(1.0)), float(np.deg2rad(20.0)), "linear")
+
 BOUNDS: dict[str, tuple] = {
     **_prefixed("holding.z", _HOLD_Z),
     **_prefixed("holding.pitch", _HOLD_ROT),
@@ -131,6 +137,13 @@ BOUNDS: dict[str, tuple] = {
     "vsa.kp2": (90.0, 9000.0, "log"),
     "vsa.kd2": (6.0, 600.0, "log"),
     "vsa.m2": (0.1, 10.0, "log"),
+    "vsa.clamp_z_m": _CLAMP_Z,
+    "holding.clamp_z_m": _CLAMP_Z,
+    "holding.clamp_angle_rad": _CLAMP_ANGLE,
+    "compliance.clamp_z_m": _CLAMP_Z,
+    "compliance.clamp_angle_rad": _CLAMP_ANGLE,
+    "clamp.z_m": (0.01, 0.12, "linear"),
+    "clamp.angle_rad": (0.05, 0.5, "linear"),
     "fuzzy.h_breakpoints": ((-0.1, 0.02, 0.15, 0.4, 0.7), (0.02, 0.15, 0.4, 0.7, 1.2), "linear"),
     "fuzzy.f_breakpoints": ((-0.1, 0.05, 0.25, 0.5, 0.8), (0.05, 0.25, 0.5, 0.8, 1.3), "linear"),
     "fuzzy.k_breakpoints": ((0.0, 0.1, 0.4, 0.6, 0.85), (0.15, 0.4, 0.6, 0.9, 1.0), "linear"),

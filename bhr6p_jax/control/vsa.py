@@ -180,7 +180,7 @@ class VsaParams(NamedTuple):
     ``kp1`` in N/m, ``kd1`` in N s/m) drives a mass ``m2`` (kg) on a spring
     ``kp2`` (N/m) and damper ``kd2`` (N s/m) whose displacement is ``dz``.
     Only ratios matter (scaling all five changes nothing); ``kp2 > 0`` and
-    ``m2 > 0`` are required.
+    ``m2 > 0`` are required.  ``clamp_z_m`` (m) clamps the output to ``±clamp_z_m``.
 
     Defaults: DC gain kp1/kp2 = 0.8; poles a double root at
     -sqrt(kp2/m2) = -30 rad/s (critically damped, time constant 33 ms);
@@ -198,12 +198,14 @@ class VsaParams(NamedTuple):
     kp2: jnp.ndarray = jnp.asarray(900.0)
     kd2: jnp.ndarray = jnp.asarray(60.0)
     m2: jnp.ndarray = jnp.asarray(1.0)
+    clamp_z_m: jnp.ndarray = jnp.asarray(DZ_LIMIT_M)
 
 
 def _coefficients(params: VsaParams):
     p = jnp.asarray(params.kp2)
     dtype = jnp.result_type(p, jnp.float32)
-    return tuple(jnp.asarray(v, dtype) for v in params)
+    gains = (params.kp1, params.kd1, params.kp2, params.kd2, params.m2)
+    return tuple(jnp.asarray(v, dtype) for v in gains)
 
 
 def vsa_state_space(params: VsaParams):
@@ -279,11 +281,9 @@ class VsaConfig:
     """Static configuration of the VSA controller.
 
     Attributes:
-      dz_limit_m: clamp of the adjustment, +- metres.
       zeropoint: support sole reference of the Nadir, see :func:`nadir_heights`.
     """
 
-    dz_limit_m: float = DZ_LIMIT_M
     zeropoint: str = ZEROPOINT_LOWEST_CORNER
 
     def __post_init__(self):
@@ -301,7 +301,7 @@ def vsa_controller(cfg: VsaConfig = VsaConfig()) -> Controller:
     Each leg's VSA runs as if that leg were swinging, the other leg being the
     support (the hierarchy weights it by ``K_H``): error
     ``e_i = (H_i - H_j) - h_min_i`` (module docstring), filtered by Eq. 12
-    discretized at ``dt_s``, clamped to ``+- cfg.dz_limit_m``.
+    discretized at ``dt_s``, clamped to ``+- params.clamp_z_m``.
     """
 
     def init(params: VsaParams) -> VsaState:
@@ -313,7 +313,8 @@ def vsa_controller(cfg: VsaConfig = VsaConfig()) -> Controller:
         h_plan = obs.ankle_height_planned_m.astype(h_min.dtype)
         err = (h_plan - h_plan[::-1]) - h_min
         dz, x = vsa_filter_step(params, state.x, err.astype(state.x.dtype), dt_s)
-        dz = jnp.clip(dz, -cfg.dz_limit_m, cfg.dz_limit_m)
+        limit = jnp.asarray(params.clamp_z_m).astype(dz.dtype)
+        dz = jnp.clip(dz, -limit, limit)
         adjustment = jnp.zeros(ADJUSTMENT_SHAPE, dz.dtype).at[:, 0].set(dz)
         return adjustment, VsaState(x=x)
 
