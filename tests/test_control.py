@@ -691,7 +691,8 @@ def test_clamps_are_parameters(gait_run):
     total_z = np.asarray(t_info["holding"] + t_info["vsa"] + t_info["compliance"] + t_info["balance"])[..., 0]
     expected = np.sum(total_z > float(z)) - np.sum(total_z < -float(z))
     assert expected != 0
-    np.testing.assert_allclose(float(jax.grad(summed_z)(z)), expected, rtol=1e-6)
+    _, slope = jax.jvp(summed_z, (z,), (jnp.ones_like(z),))  # forward mode: a cheap compile
+    np.testing.assert_allclose(float(slope), expected, rtol=1e-6)
 
 
 def test_position_controller_is_zero():

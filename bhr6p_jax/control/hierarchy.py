@@ -41,7 +41,6 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
-import numpy as np
 
 from bhr6p_jax.control import balance as _balance
 from bhr6p_jax.control import dsd as _dsd
