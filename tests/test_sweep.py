@@ -103,6 +103,19 @@ def test_bad_sweeps_name_the_key(changes, key):
     assert key in msg and "\n" not in msg
 
 
+def test_shipped_sweeps_and_configs_parse():
+    """Every file under sweeps/ parses, and every config under configs/ builds."""
+    sweeps = sorted((REPO / "sweeps").glob("*.yaml"))
+    assert {f.stem for f in sweeps} >= {"quick", "fig10_stairs_cpu", "step_up_clamps_cpu"}
+    for f in sweeps:
+        s = tune.load(f)
+        assert len(tune.candidates(s)) >= 1, f.name
+    for f in sorted((REPO / "configs").glob("*.yaml")):
+        config_lib.build(config_lib.load_yaml(f))
+    step_up = config_lib.build(config_lib.load_yaml(REPO / "configs" / "step_up.yaml"))
+    assert step_up.controller["holding.clamp_z_m"] == 0.056 and step_up.gait.speed_kmh == 4.09
+
+
 def test_unknown_parameter_names_the_closest():
     with pytest.raises(config_lib.ConfigError, match=r"closest: holding\.z\.k1, "):
         tune.parse({**TINY, "parameters": {"holding.z.kk1": {}}})

@@ -14,7 +14,7 @@ from bhr6p_jax.robot import constants as rc
 HEIGHT_TOL_M = 1e-5  # float32 geom poses against C MuJoCo ray casts
 ANGLE_TOL_DEG = 1e-4
 REST_TOL_M = 1.5e-3  # contact penetration of a resting sphere (default solref/solimp)
-CONFIG_NAMES = ("flat", "stairs", "stairs_random", "fig10", "slope", "rough", "mixed", "platform")
+CONFIG_NAMES = ("flat", "stairs", "stairs_random", "fig10", "step_up", "slope", "rough", "mixed", "platform")
 SMALL_ROUGH = {"kind": "rough", "amplitude_m": [0.01, 0.03], "wavelength_m": [0.3, 0.6],
                "start_x_m": [0.8, 1.2], "length_m": 4.0, "width_m": 1.0, "resolution_m": 0.05}
 TERRAIN_GROUP = np.array([1, 0, 0, 0, 0, 0], np.uint8)  # terrain and floor: geom group 0
@@ -59,6 +59,9 @@ def test_paper_values_in_configs():
     from bhr6p_jax import reproduce
 
     assert terrain.load_spec("fig10") == terrain.parse_spec(reproduce.FIG10_TERRAIN)
+    fig10, step_up = terrain.load_spec("fig10").params, terrain.load_spec("step_up").params
+    assert (step_up.profile, step_up.height_m) == ("up", terrain.Range(0.04, 0.04))
+    assert step_up.start_x_m == fig10.start_x_m and step_up.steps == fig10.steps == 1
     assert terrain.load_spec("stairs").params.height_m == terrain.Range(0.04, 0.04)
     assert terrain.load_spec("stairs_random").params.height_m == terrain.Range(0.02, 0.05)
     slope = terrain.load_spec("slope").params
