@@ -12,8 +12,9 @@ LQR weights.  Only ratios ``q/r`` matter to an LQR gain, so tuning ``q`` with ``
 fixed loses nothing.  The ``vsa.*`` entries cover the fields of
 :class:`~bhr6p_jax.control.vsa.VsaParams` (one decade around its defaults; only
 the ratios of the five gains matter there too).  The clamps (``holding.clamp_z_m``,
-``compliance.clamp_angle_rad``, ``vsa.clamp_z_m``, ``clamp.z_m`` of the summed
-adjustment, ...) are linear ranges from 5 mm / 1 deg to 8 cm / 20 deg.
+``compliance.clamp_angle_rad``, ``vsa.clamp_z_m``, ...) are linear ranges from 5 mm /
+1 deg to 8 cm / 20 deg; those of the summed adjustment (``clamp.z_m``,
+``clamp.angle_rad``) from 1 cm / 0.05 rad to 12 cm / 0.5 rad.
 """
 from __future__ import annotations
 
