@@ -146,3 +146,10 @@ def clamp_with_antiwindup(y, v, limit):
     under = y <= -limit
     v = jnp.where((over & (v > 0)) | (under & (v < 0)), 0.0, v)
     return jnp.clip(y, -limit, limit), v
+
+
+def axis_limits(z_m, angle_rad):
+    """(3,) clamp per adjustment axis ``[z_m, angle_rad, angle_rad]`` (z, pitch, roll)."""
+    z = jnp.asarray(z_m)
+    angle = jnp.asarray(angle_rad).astype(z.dtype)
+    return jnp.stack([z, angle, angle])

@@ -209,17 +209,10 @@ def dc_compliance(gains):
     return gains[..., 0] / gains[..., 1]
 
 
-def admittance_limits(params: AdmittanceParams):
-    """(3,) output clamps ``[clamp_z_m, clamp_angle_rad, clamp_angle_rad]``."""
-    z = jnp.asarray(params.clamp_z_m)
-    angle = jnp.asarray(params.clamp_angle_rad).astype(z.dtype)
-    return jnp.stack([z, angle, angle])
-
-
 def admittance_init(params: AdmittanceParams) -> AdmittanceState:
     gains = admittance_gains(params)
     zeros = jnp.zeros((N_LEGS, 3), gains.dtype)
-    limits = admittance_limits(params).astype(gains.dtype)
+    limits = _filters.axis_limits(params.clamp_z_m, params.clamp_angle_rad).astype(gains.dtype)
     return AdmittanceState(gains=gains, limits=limits, y=zeros, y_dot=zeros)
 
 

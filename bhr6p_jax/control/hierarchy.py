@@ -42,6 +42,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from bhr6p_jax.control import _filters
 from bhr6p_jax.control import balance as _balance
 from bhr6p_jax.control import dsd as _dsd
 from bhr6p_jax.control import fuzzy as _fuzzy
@@ -49,11 +50,15 @@ from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.control.vsa import VsaConfig, VsaParams, vsa_controller
 
 
+SUM_CLAMP_Z_M = 0.04
+SUM_CLAMP_ANGLE_RAD = 0.3
+
+
 class SumClampParams(NamedTuple):
     """Clamp of the summed adjustment (step 4): ``z_m`` (m), ``angle_rad`` (pitch and roll)."""
 
-    z_m: jnp.ndarray = jnp.asarray(0.04)
-    angle_rad: jnp.ndarray = jnp.asarray(0.3)
+    z_m: jnp.ndarray = jnp.asarray(SUM_CLAMP_Z_M)
+    angle_rad: jnp.ndarray = jnp.asarray(SUM_CLAMP_ANGLE_RAD)
 
 
 class HierarchyParams(NamedTuple):
@@ -109,16 +114,9 @@ def default_hierarchy_params(cfg: HierarchyConfig = HierarchyConfig()) -> Hierar
         vsa=_vsa_component(cfg)[1],
         balance=_balance.default_balance_params(),
         fuzzy=_fuzzy.default_fuzzy_params(),
-        clamp=SumClampParams(jnp.asarray(0.04, jnp.result_type(float)),
-                             jnp.asarray(0.3, jnp.result_type(float))),
+        clamp=SumClampParams(jnp.asarray(SUM_CLAMP_Z_M, jnp.result_type(float)),
+                             jnp.asarray(SUM_CLAMP_ANGLE_RAD, jnp.result_type(float))),
     )
-
-
-def sum_clamp_limits(clamp: SumClampParams):
-    """(3,) clamp of the summed adjustment ``[z_m, angle_rad, angle_rad]``."""
-    z = jnp.asarray(clamp.z_m)
-    angle = jnp.asarray(clamp.angle_rad).astype(z.dtype)
-    return jnp.stack([z, angle, angle])
 
 
 def holding_lock(cfg: HierarchyConfig, obs: Obs, k_c):
@@ -158,7 +156,7 @@ def hierarchy_step_with_info(
             holding=wh * hold, vsa=wh * vsa_adj, compliance=wc * comp, balance=wc * bal,
         )
         total = info["holding"] + info["vsa"] + info["compliance"] + info["balance"]
-        lim = sum_clamp_limits(params.clamp).astype(total.dtype)
+        lim = _filters.axis_limits(params.clamp.z_m, params.clamp.angle_rad).astype(total.dtype)
         adjustment = jnp.clip(total, -lim, lim)
         new_state = HierarchyState(hold_state, comp_state, vsa_state, bal_state)
         return adjustment, new_state, info
