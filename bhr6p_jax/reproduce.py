@@ -4,9 +4,10 @@
   final value and the same time to half of it (the paper: DSD faster at first, slower later).
 * ``fig10``: swing foot landing on a stair at speed (4.09 km/h; a 3.5-4.5 cm stair whose edge is
   drawn per world in 0.62-0.78 m, so the third footstep, the first at full length after the
-  ramp-up, lands wholly on it while its toe may meet the edge during the swing): peak vertical foot force with the hierarchical controller
-  against the single spring-damper admittance (the paper: -53.6 %, and the spring-damper robot
-  falls) and pure position control.
+  ramp-up, lands wholly on it while its toe may meet the edge during the swing; a 1.8 m top, whose
+  down edge also lies between two footfalls): peak vertical foot force with the hierarchical
+  controller against the single spring-damper admittance (the paper: -53.6 %, and the
+  spring-damper robot falls) and pure position control.
 * ``fig12``: standing on a platform that pitches at 5.73 deg/s, toe-up in half the worlds and
   toe-down in the other half: the tilt at which the robot falls, each direction (the paper
   survives -12.5 ... +8.3 deg).
@@ -35,7 +36,7 @@ FIG10_TERRAIN = {
     "kind": "stairs",
     "height_m": [0.035, 0.045],
     "start_x_m": [0.62, 0.78],
-    "length_m": 1.5,
+    "length_m": 1.8,
     "steps": 1,
     "profile": "up_down",
 }
