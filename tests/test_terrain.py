@@ -13,6 +13,7 @@ from bhr6p_jax.robot import constants as rc
 
 HEIGHT_TOL_M = 1e-5  # float32 geom poses against C MuJoCo ray casts
 ANGLE_TOL_DEG = 1e-4
+PLANNED_OVERHANG_TOL_M = 0.01  # a toe or heel this far over an edge still stands on its own level
 REST_TOL_M = 1.5e-3  # contact penetration of a resting sphere (default solref/solimp)
 CONFIG_NAMES = ("flat", "stairs", "stairs_random", "fig10", "step_up", "slope", "rough", "mixed", "platform")
 SMALL_ROUGH = {"kind": "rough", "amplitude_m": [0.01, 0.03], "wavelength_m": [0.3, 0.6],
@@ -69,6 +70,31 @@ def test_paper_values_in_configs():
     mixed = terrain.load_spec("mixed").params
     assert (mixed.h_max_m, mixed.alpha_max_deg, mixed.beta_max_deg) == (0.04, 5.0, 2.0)
     assert terrain.load_spec("platform").params.rate_deg_s.lo == 5.73
+
+
+def _sole_overhang_m(foot_x_m, edge_x_m):
+    """How far the smaller part of each planned sole lies beyond an edge it spans (0 if none)."""
+    front, back = rc.SOLE_CORNERS_FOOT[0][:, 0].max(), -rc.SOLE_CORNERS_FOOT[0][:, 0].min()
+    past, short = edge_x_m - (foot_x_m - back), (foot_x_m + front) - edge_x_m
+    return np.where((past > 0) & (short > 0), np.minimum(past, short), 0.0)
+
+
+def test_fig10_edges_lie_between_planned_footfalls():
+    """At 4.09 km/h no planned sole spans either edge of the fig10 course, for every start."""
+    import dataclasses
+
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax.planning import footsteps
+
+    gait = dataclasses.replace(config_lib.build({}).gait, speed_kmh=4.09)
+    foot_x = np.asarray(footsteps.footprint_x_m(gait, 12, gait.speed_m_s))
+    p = terrain.load_spec("fig10").params
+    assert (p.profile, p.steps) == ("up_down", 1)
+    for x0 in np.linspace(p.start_x_m.lo, p.start_x_m.hi, 17):
+        for edge in (x0, x0 + p.length_m.lo, x0 + p.length_m.hi):
+            assert _sole_overhang_m(foot_x, edge).max() <= PLANNED_OVERHANG_TOL_M, (x0, edge)
+    # the 1.5 m top of the earlier course put a heel on its down edge for most starts
+    assert _sole_overhang_m(foot_x, p.start_x_m.hi + 1.5).max() > 0.1
 
 
 @pytest.mark.parametrize(
