@@ -80,7 +80,8 @@ def _sole_overhang_m(foot_x_m, edge_x_m):
 
 
 def test_fig10_edges_lie_between_planned_footfalls():
-    """At 4.09 km/h no planned sole spans either edge of the fig10 course, for every start."""
+    """At 4.09 km/h no planned sole spans an edge of the fig10 course (beyond the tolerance), for
+    every start in its range; the planner's footfalls against the course's geometry."""
     import dataclasses
 
     from bhr6p_jax import config as config_lib
