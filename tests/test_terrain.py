@@ -74,7 +74,7 @@ def test_paper_values_in_configs():
 
 def _sole_overhang_m(foot_x_m, edge_x_m):
     """How far the smaller part of each planned sole lies beyond an edge it spans (0 if none)."""
-    front, back = rc.SOLE_CORNERS_FOOT[0][:, 0].max(), -rc.SOLE_CORNERS_FOOT[0][:, 0].min()
+    front, back = float(rc.SOLE_A_M.max()), float(rc.SOLE_C_M.max())
     past, short = edge_x_m - (foot_x_m - back), (foot_x_m + front) - edge_x_m
     return np.where((past > 0) & (short > 0), np.minimum(past, short), 0.0)
 
