@@ -86,7 +86,7 @@ def _add_report(sub):
     p.add_argument("--envelope-levels", type=int, help="difficulty levels per axis and search round (default 4)")
     p.add_argument("--envelope-worlds", type=int, help="worlds per difficulty level and round (default 1)")
     p.add_argument("--envelope-rounds", type=int, help="rounds of the search for the envelope's edge (default 2)")
-    p.add_argument("--envelope-seconds", type=float, help="simulated seconds per envelope world (default 3)")
+    p.add_argument("--envelope-seconds", type=float, help="simulated seconds per envelope world (default 8)")
     p.add_argument("--no-envelope", action="store_true", help="skip the robustness envelope (no simulation)")
     p.add_argument("--no-snapshots", action="store_true", help="skip the rendered snapshots")
     p.add_argument("--json", action="store_true", help="print the report's JSON summary on stdout")

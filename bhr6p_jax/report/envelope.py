@@ -2,8 +2,9 @@
 
 Five difficulty axes, each a sequence of worlds that grows harder with one number:
 
-* ``stair_height_m``: one step up (and, 1.5 m later, down) across the course, its edge drawn in
-  0.62-0.78 m so that the touchdown phase on it varies;
+* ``stair_height_m``: one step up (and, 1.8 m later, down) across the course, its edge drawn in
+  0.62-0.78 m so that the touchdown phase on it varies (with the ``fig10`` course's top, both
+  edges lie between the footfalls planned at 4.09 km/h);
 * ``slope_pitch_deg``: an uphill plate entered at 0.5-0.8 m;
 * ``slope_roll_deg``: a plate of :data:`ROLL_AXIS_PITCH_DEG` pitch with this roll (a roll needs
   a pitch: see :class:`~bhr6p_jax.terrain.spec.SlopeParams`);
@@ -62,7 +63,7 @@ AXES = (
 )
 AXIS_NAMES = tuple(a.name for a in AXES)
 
-STAIR = {"kind": "stairs", "start_x_m": [0.62, 0.78], "length_m": 1.5, "steps": 1, "profile": "up_down"}
+STAIR = {"kind": "stairs", "start_x_m": [0.62, 0.78], "length_m": 1.8, "steps": 1, "profile": "up_down"}
 SLOPE = {"kind": "slope", "start_x_m": [0.5, 0.8], "length_m": 8.0}
 ROUGH = {"kind": "rough", "wavelength_m": [0.4, 0.8], "start_x_m": [0.5, 0.8], "waves": 8}
 LENGTH_MARGIN_M = 3.0
@@ -78,7 +79,9 @@ class Options:
     levels: int = 4
     worlds: int = 1
     rounds: int = 2
-    seconds: float = 3.0
+    # Long enough to walk several steps onto a slope: on uphill plates the falls come 2-4 s
+    # after the first landing on them, which a 3 s walk never reached.
+    seconds: float = 8.0
     seed: int = 0
     # Worlds per compiled batch (one program for every chunk and round).  On a 2-core CPU one
     # batch of 160 worlds of this program never finished (XLA's runtime threads all waiting);
