@@ -196,7 +196,9 @@ def _set_params(s: ParamSet):
 
 HFIELD_RESOLUTION_M = 0.02
 """Grid of the envelope's heightfield: a stair's riser is one cell wide (a steep face)."""
-HFIELD_WIDTH_M = 2.0
+HFIELD_WIDTH_M = 4.0
+"""Width across the walk: the blind walk's heading drifts (nothing controls it), by up to about
+1.2 m sideways in 10 s on flat ground, so a 2 m width let 8 s walks step off its side."""
 HFIELD_BACK_M = 1.0
 """The heightfield starts this far behind x = 0 (the robot starts on its flat part)."""
 HFIELD_BASE_M = 0.1
