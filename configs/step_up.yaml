@@ -2,8 +2,8 @@
 # parameters (`configs/paper.yaml`) with a softer vertical Holding and Compliance and wider height
 # clamps. The best of `bhr6p sweep sweeps/step_up_clamps_cpu.yaml`, rounded; measured in
 # benchmarks/RESULTS.md ("The step up with wider clamps", "Where the step down came under a foot").
-# On the whole Fig. 10 course 9 of 32 fresh worlds fall; a foot landing across a down edge (the
-# Table II course) still makes it fall.
+# On the whole Fig. 10 course 9 of 32 fresh worlds fall; uphill slopes of 2.5 deg and more, and a
+# foot landing across a down edge (both on the Table II course), still make it fall.
 #
 #   bhr6p rollout --config configs/step_up.yaml --terrain step_up --batch 16 --seconds 8
 gait:

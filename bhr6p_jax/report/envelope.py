@@ -2,9 +2,9 @@
 
 Five difficulty axes, each a sequence of worlds that grows harder with one number:
 
-* ``stair_height_m``: one step up (and, 1.8 m later, down) across the course, its edge drawn in
-  0.62-0.78 m so that the touchdown phase on it varies (with the ``fig10`` course's top, both
-  edges lie between the footfalls planned at 4.09 km/h);
+* ``stair_height_m``: the ``fig10`` course (``reproduce.FIG10_TERRAIN``) at this height: one
+  step up and, 1.8 m later, down, its edge drawn in 0.62-0.78 m so that the touchdown phase on it
+  varies (both edges lie between the footfalls planned at 4.09 km/h);
 * ``slope_pitch_deg``: an uphill plate entered at 0.5-0.8 m;
 * ``slope_roll_deg``: a plate of :data:`ROLL_AXIS_PITCH_DEG` pitch with this roll (a roll needs
   a pitch: see :class:`~bhr6p_jax.terrain.spec.SlopeParams`);
@@ -63,7 +63,6 @@ AXES = (
 )
 AXIS_NAMES = tuple(a.name for a in AXES)
 
-STAIR = {"kind": "stairs", "start_x_m": [0.62, 0.78], "length_m": 1.8, "steps": 1, "profile": "up_down"}
 SLOPE = {"kind": "slope", "start_x_m": [0.5, 0.8], "length_m": 8.0}
 ROUGH = {"kind": "rough", "wavelength_m": [0.4, 0.8], "start_x_m": [0.5, 0.8], "waves": 8}
 LENGTH_MARGIN_M = 3.0
@@ -296,8 +295,10 @@ def _level_heights(t: Terrain, axis: str, level: float, n: int, key) -> np.ndarr
         elevation, _ = rough.sample(p, draws)
         heights = (elevation.astype(np.float64) - 0.5) * rough.elevation_scale(p)
         return heights.reshape(n, y.size, x.size)
-    if axis == "stair_height_m":
-        pieces, _ = course.stairs(_spec(STAIR, height_m=float(level)).params, draws)
+    if axis == "stair_height_m":  # the fig10 course at this height
+        from bhr6p_jax.reproduce import FIG10_TERRAIN
+
+        pieces, _ = course.stairs(_spec(FIG10_TERRAIN, height_m=float(level)).params, draws)
     elif axis == "slope_pitch_deg":
         pieces, _ = course.slope(_spec(SLOPE, alpha_deg=float(level), beta_deg=0.0).params, draws)
     elif axis == "slope_roll_deg":
