@@ -18,6 +18,7 @@ import mujoco
 from mujoco import mjx
 
 from bhr6p_jax import metrics as metrics_lib
+from bhr6p_jax.control import heading as heading_lib
 from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.planning import Plan
 from bhr6p_jax.robot import constants as rc
@@ -47,6 +48,9 @@ class EngineConfig:
     # float rounding of a differently compiled loop; the price is a second copy of the step.
     sensors_every_substep: bool = True
     scan_unroll: int = 1  # control steps per iteration of the compiled loop (``lax.scan``'s unroll)
+    # Heading hold through the stance hip's yaw (not in the paper; off by default):
+    # :mod:`bhr6p_jax.control.heading`.
+    heading: heading_lib.HeadingConfig = field(default_factory=heading_lib.HeadingConfig)
 
     def validate(self) -> "EngineConfig":
         for name in ("trace_every", "window_steps"):
@@ -57,6 +61,10 @@ class EngineConfig:
         for name in ("joint_noise_rad", "ft_noise_n"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"engine.{name}: must be >= 0, got {getattr(self, name)}")
+        try:
+            self.heading.validate()
+        except ValueError as err:
+            raise ValueError(f"engine.heading: {err}") from None
         return self
 
 
@@ -82,13 +90,24 @@ def _rot_pitch_roll(pitch, roll):
     return ry @ rx
 
 
-def joint_references(pelvis_pos_m, ankle_pos_m, adjustment):
-    """Leg IK of the planned poses plus adjustments -> (2, 6) joint references."""
+def _rot_yaw(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def joint_references(pelvis_pos_m, ankle_pos_m, adjustment, yaw_offset_rad=None):
+    """Leg IK of the planned poses plus adjustments -> (2, 6) joint references.
+
+    ``yaw_offset_rad`` (2,), optional: each foot's yaw relative to the pelvis
+    (the heading hold's output), applied before the pitch and roll adjustments.
+    """
     eye = jnp.eye(3)
     qs = []
     for leg in range(2):
         ankle = ankle_pos_m[leg] + jnp.array([0.0, 0.0, 1.0]) * adjustment[leg, 0]
         foot_rot = _rot_pitch_roll(adjustment[leg, 1], adjustment[leg, 2])
+        if yaw_offset_rad is not None:
+            foot_rot = _rot_yaw(yaw_offset_rad[leg]) @ foot_rot
         qs.append(kin.leg_ik(pelvis_pos_m, eye, ankle, foot_rot, leg))
     return jnp.stack(qs)
 
@@ -197,9 +216,10 @@ def make_rollout(
         d = mjx.forward(m, d)
         acc = metrics_lib.init_accum(plan.pelvis_pos_m[0, 0])
         cstate = controller.init(params)
+        hstate = heading_lib.heading_init(d.qpos.dtype)
 
         def control_step(carry, xs):
-            d, cstate, acc = carry
+            d, cstate, acc, hstate = carry
             plan_t, k = xs
             noise = jnp.zeros((2, 6))
             if cfg.ft_noise_n > 0.0:
@@ -210,7 +230,10 @@ def make_rollout(
                 adjustment, cstate_new, info = step_with_info(params, cstate, obs, dt)
             else:
                 adjustment, cstate_new = controller.step(params, cstate, obs, dt)
-            q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment)
+            yaw_offset = None
+            if cfg.heading.on:
+                yaw_offset, hstate = heading_lib.heading_step(cfg.heading, hstate, obs, dt)
+            q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment, yaw_offset)
             d_in = d.replace(ctrl=_ctrl(d.ctrl, q_ref))
             if mocap_fn is not None:
                 mpos, mquat = mocap_fn(init.terrain, plan_t.time_s + dt)
@@ -274,8 +297,10 @@ def make_rollout(
                     "joint_ref_rad": q_ref,
                     "adjustment": adjustment,
                 }
+                if yaw_offset is not None:
+                    trace["yaw_offset_rad"] = yaw_offset
                 trace.update(info)
-            return (d_next, cstate_new, acc), trace
+            return (d_next, cstate_new, acc, hstate), trace
 
         if cfg.checkpoint_steps:
             control_step = jax.checkpoint(control_step)
@@ -295,16 +320,16 @@ def make_rollout(
                 # controller-state leaf keeps its value and takes the derivative that
                 # ``controller.init`` gives it (the gains computed from the parameters; zero
                 # for filter states that start at rest).
-                d_c, cstate_c, acc_c = jax.lax.stop_gradient(carry)
+                d_c, cstate_c, acc_c, hstate_c = jax.lax.stop_gradient(carry)
                 fresh = controller.init(params)
                 cstate_c = jax.tree.map(lambda v, f: v + (f - jax.lax.stop_gradient(f)), cstate_c, fresh)
-                return d_c, cstate_c, acc_c
+                return d_c, cstate_c, acc_c, hstate_c
 
             def window(carry, xs_window):
                 carry, _ = jax.lax.scan(control_step, truncate(carry), xs_window, unroll=unroll)
                 return carry, None
 
-            carry, _ = jax.lax.scan(window, (d, cstate, acc), xs)
+            carry, _ = jax.lax.scan(window, (d, cstate, acc, hstate), xs)
             if n_used < n_steps:  # the tail, a last shorter window
                 tail = jax.tree.map(lambda a: a[n_used:], (plan, ks))
                 carry, _ = jax.lax.scan(control_step, truncate(carry), tail)
@@ -320,9 +345,9 @@ def make_rollout(
                 carry, traces = jax.lax.scan(control_step, carry, xs_chunk, unroll=unroll)
                 return carry, jax.tree.map(lambda a: a[-1], traces)
 
-            (_, _, acc), traces = jax.lax.scan(chunk, (d, cstate, acc), xs)
+            (_, _, acc, _), traces = jax.lax.scan(chunk, (d, cstate, acc, hstate), xs)
         else:
-            (_, _, acc), _ = jax.lax.scan(control_step, (d, cstate, acc), (plan, ks), unroll=unroll)
+            (_, _, acc, _), _ = jax.lax.scan(control_step, (d, cstate, acc, hstate), (plan, ks), unroll=unroll)
             traces = {}
         return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s, cfg.surrogate), traces)
 
