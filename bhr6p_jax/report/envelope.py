@@ -196,7 +196,7 @@ def _set_params(s: ParamSet):
 HFIELD_RESOLUTION_M = 0.02
 """Grid of the envelope's heightfield: a stair's riser is one cell wide (a steep face)."""
 HFIELD_WIDTH_M = 4.0
-"""Width across the walk: the blind walk's heading drifts (nothing controls it), by up to about
+"""Width across the walk: without the heading hold the blind walk's heading drifts, by up to about
 1.2 m sideways in 10 s on flat ground, so a 2 m width let 8 s walks step off its side."""
 HFIELD_BACK_M = 1.0
 """The heightfield starts this far behind x = 0 (the robot starts on its flat part)."""
@@ -404,8 +404,13 @@ def _next_levels(axis: Axis, found: dict, n_levels: int) -> np.ndarray:
 _COMPILED: dict = {}
 
 
-def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress: bool = True) -> EnvelopeResult:
-    """Search every axis for every parameter set (see the module docstring)."""
+def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress: bool = True,
+        heading=None) -> EnvelopeResult:
+    """Search every axis for every parameter set (see the module docstring).
+
+    ``heading``: the :class:`~bhr6p_jax.control.heading.HeadingConfig` of every world
+    (``None``: off, the default of a rollout).
+    """
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -423,6 +428,8 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
 
     ecfg = engine.EngineConfig(control_dt_s=gait.control_dt_s, walk_start_s=runner.walk_start_s(gait),
                                trace_every=runner.DEFAULT_TRACE_EVERY)
+    if heading is not None:
+        ecfg = dataclasses.replace(ecfg, heading=heading).validate()
     controller, step_info = select_controller()
     mjx_model = mjx.put_model(t.model)
     in_axes = jax.tree.map(lambda _: None, mjx_model).tree_replace({"hfield_data": 0})

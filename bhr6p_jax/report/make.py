@@ -231,7 +231,8 @@ class _Report:
         sets = envelope_lib.parameter_sets(f.chosen_label, f.controller, f.overrides)
         opt = self.opts.search
         gait = f.gait
-        res = envelope_lib.run(sets, gait, opt, show_progress=self.show)
+        heading = f.config.engine.heading if f.config is not None else None
+        res = envelope_lib.run(sets, gait, opt, show_progress=self.show, heading=heading)
         self.env = res
         labels = [s.label for s in sets]
         path = self.png("envelope")
@@ -240,7 +241,9 @@ class _Report:
             f"{len(labels)} parameter sets x {len(res.axes)} axes; {opt.rounds} search round(s) of {opt.levels} "
             f"levels x {opt.worlds} world(s), {opt.seconds:g} s each, terrain axes at {res.nominal_speed_kmh:g} km/h. "
             f"A level passes with >= {envelope_lib.SUCCESS_RATE:.0%} of its worlds standing"
-            + (" (with fewer than 20 worlds per level: all of them)." if opt.worlds * opt.rounds < 20 else "."))
+            + (" (with fewer than 20 worlds per level: all of them)." if opt.worlds * opt.rounds < 20 else ".")
+            + (f" Every world walks with the folder's heading hold ({heading.gain_per_s:g} per second)."
+               if heading is not None and heading.on else ""))
         self.page.image(path, "robustness envelope",
                         "Success rate (neither fallen nor diverged) against difficulty; dashed: the envelope's edge. "
                         "The curves are offset slightly in y so that coinciding ones stay visible.")
@@ -255,6 +258,7 @@ class _Report:
         self.data["envelope"] = {
             "success_rate": envelope_lib.SUCCESS_RATE,
             "options": dataclasses.asdict(opt),
+            "heading": dataclasses.asdict(heading) if heading is not None else None,
             "nominal_speed_kmh": res.nominal_speed_kmh,
             "sets": [{"label": s.label, "controller": s.controller, "overrides": s.overrides_dict} for s in sets],
             "axes": [dataclasses.asdict(a) for a in res.axes],
