@@ -75,6 +75,15 @@ def test_padding_repeats_the_last_world():
     assert placed[1].sharding.spec == jax.sharding.PartitionSpec()
 
 
+def test_an_extrapolated_chunk_keeps_a_margin():
+    # The H100 case: a 2,182,932-world chunk planned from the 65536-world program needed 0.17 %
+    # more than its estimate; 1 % less fits.
+    assert sharding.less_margin(2_182_932, 1, sharding.EXTRAPOLATION_MARGIN) == 2_161_103
+    assert sharding.less_margin(800, 4, 0.01) == 792  # whole worlds per device
+    assert sharding.less_margin(2, 1, 0.01) == 2  # small batches keep every world
+    assert sharding.less_margin(396, 4, 0.01) == 396  # under 100 worlds per device
+
+
 def test_largest_batch_and_budget():
     assert sharding.largest_batch(100.0, 50, 1050, 4) == 40
     assert sharding.largest_batch(100.0, 50, 149, 4) == 0

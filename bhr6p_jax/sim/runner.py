@@ -193,8 +193,8 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
         compile_s += c["seconds"]
         return program, sharding.measure(program, example, axes, mesh, budget)
 
-    def smaller_chunk(measured: sharding.MemoryPlan, size: int) -> int:
-        smaller = min(measured.largest_batch(), size - n_dev)
+    def smaller_chunk(measured: sharding.MemoryPlan, size: int, margin: float = 0.0) -> int:
+        smaller = min(sharding.less_margin(measured.largest_batch(), n_dev, margin), size - n_dev)
         if smaller < n_dev:
             raise ConfigError(
                 f"memory: one world per device needs about {measured.per_world_bytes / 2**20:.1f} MiB "
@@ -210,7 +210,7 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
         whole = probe_plan.scaled(chunk)
         estimated_from = probe
         if not whole.fits:
-            chunk = smaller_chunk(whole, chunk)
+            chunk = smaller_chunk(whole, chunk, sharding.EXTRAPOLATION_MARGIN)
         if chunk == probe:
             compiled, measured = probe_program, probe_plan
         else:

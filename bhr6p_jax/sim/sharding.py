@@ -42,6 +42,11 @@ MEMORY_FRACTION = 0.5
 # batch far above the device's memory fails on GPU, where XLA autotunes on buffers of the
 # program's own sizes).
 PROBE_WORLDS_PER_DEVICE = 65536
+# A chunk planned from that extrapolation is made this much smaller than the estimate allows.
+# On one H100 the 2,182,932-world chunk planned from the 65536-world program needed 0.17 % more
+# than its estimate, went over the budget by that, and was compiled a second time one size
+# smaller (93 s); a margin of 1 % costs at most 1 % more chunks and no compile.
+EXTRAPOLATION_MARGIN = 0.01
 BUDGET_ENV = "BHR6P_MEMORY_BUDGET_BYTES"
 
 
@@ -235,6 +240,12 @@ def largest_batch(per_world_bytes: float, fixed_bytes: int, budget_bytes: int, n
     if per_world_bytes <= 0:
         raise ValueError("per_world_bytes must be positive")
     return int(math.floor(room / per_world_bytes)) * n_devices
+
+
+def less_margin(worlds: int, n_devices: int, margin: float) -> int:
+    """``worlds`` less the fraction ``margin`` of them, in whole worlds per device (rounded so
+    that below ``1 / margin`` worlds per device nothing is taken off)."""
+    return worlds - n_devices * math.floor(margin * worlds / n_devices)
 
 
 def measure(compiled, args, axes, mesh: Mesh, budget_bytes: int) -> MemoryPlan:
