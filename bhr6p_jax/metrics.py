@@ -12,6 +12,10 @@ Definitions (SPEC section 7):
 - peak vertical foot force: max over time of each foot's measured Fz.
 - speed and distance: pelvis x travelled from ``walk_start_s`` to the end (or
   to the fall), divided by that time.
+- lateral drift and heading error: the pelvis's y (the plan walks along y = 0)
+  and the trunk's yaw at the end (or at the fall), signed (left and
+  anticlockwise positive); the drift includes the gait's sideways sway, a few
+  centimetres.
 - ZMP tracking RMS: measured ZMP (from both feet's force/torque sensors) against
   the planned one placed on the real feet (the desired per-foot wrenches F^d
   applied at the feet's actual poses), while the feet carry at least a tenth of
@@ -34,6 +38,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from bhr6p_jax.robot.kinematics import quat_yaw_rad
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,8 @@ class Accum(NamedTuple):
     fz_count: jnp.ndarray
     x_walk_start_m: jnp.ndarray
     x_last_m: jnp.ndarray
+    y_last_m: jnp.ndarray
+    yaw_last_rad: jnp.ndarray
     t_last_s: jnp.ndarray
     soft_peak_lse: jnp.ndarray  # log sum exp of Fz / T
     fall_pen_sum_m: jnp.ndarray
@@ -83,6 +91,8 @@ class Metrics(NamedTuple):
     peak_fz_n: jnp.ndarray  # (2,) per foot
     speed_kmh: jnp.ndarray
     distance_m: jnp.ndarray
+    lateral_drift_m: jnp.ndarray  # pelvis y at the end (or the fall)
+    heading_error_rad: jnp.ndarray  # trunk yaw at the end (or the fall)
     zmp_rms_m: jnp.ndarray
     force_rms_n: jnp.ndarray
     soft_impact_peak_n: jnp.ndarray  # surrogate: soft maximum of Fz (>= impact_peak_n)
@@ -103,6 +113,8 @@ def init_accum(x0_m) -> Accum:
         fz_count=z,
         x_walk_start_m=jnp.asarray(x0_m, jnp.float32),
         x_last_m=jnp.asarray(x0_m, jnp.float32),
+        y_last_m=z,
+        yaw_last_rad=z,
         t_last_s=z,
         soft_peak_lse=jnp.asarray(_LSE_EMPTY, jnp.float32),
         fall_pen_sum_m=z,
@@ -188,6 +200,8 @@ def update(
     before_walk = time_s <= walk_start_s
     x_start = jnp.where(upd & before_walk, pelvis_pos_m[0], acc.x_walk_start_m)
     x_last = jnp.where(upd, pelvis_pos_m[0], acc.x_last_m)
+    y_last = jnp.where(upd, pelvis_pos_m[1], acc.y_last_m)
+    yaw_last = jnp.where(upd, quat_yaw_rad(pelvis_quat), acc.yaw_last_rad)
     t_last = jnp.where(upd, time_s, acc.t_last_s)
 
     t = sur.impact_temperature_n
@@ -206,8 +220,8 @@ def update(
         zmp_pen = jnp.sum(share * _soft_shortfall(short, sur.softness_m))
         zmp_sum = zmp_sum + jnp.where(counted, zmp_pen, 0.0)
     steps = acc.steps + counted.astype(jnp.float32)
-    return Accum(fallen, fall_time, diverged, peak, zmp_sq, zmp_n, fz_sq, fz_n_count, x_start, x_last, t_last,
-                 lse, fall_sum, zmp_sum, steps)
+    return Accum(fallen, fall_time, diverged, peak, zmp_sq, zmp_n, fz_sq, fz_n_count, x_start, x_last, y_last,
+                 yaw_last, t_last, lse, fall_sum, zmp_sum, steps)
 
 
 def finalize(acc: Accum, walk_start_s: float, sur: SurrogateConfig | None = None) -> Metrics:
@@ -224,6 +238,8 @@ def finalize(acc: Accum, walk_start_s: float, sur: SurrogateConfig | None = None
         peak_fz_n=acc.peak_fz_n,
         speed_kmh=speed,
         distance_m=distance,
+        lateral_drift_m=acc.y_last_m,
+        heading_error_rad=acc.yaw_last_rad,
         zmp_rms_m=jnp.sqrt(acc.zmp_sq_sum / jnp.maximum(acc.zmp_count, 1.0)),
         force_rms_n=jnp.sqrt(acc.fz_sq_sum / jnp.maximum(acc.fz_count, 1.0)),
         soft_impact_peak_n=sur.impact_temperature_n * acc.soft_peak_lse,

@@ -32,7 +32,7 @@ def _obs(yaw_rad, support):
 
 def test_trunk_yaw_of_a_quaternion():
     for yaw in (-3.0, -0.4, 0.0, 0.25, 3.1):
-        assert abs(float(hd.trunk_yaw_rad(_quat_yaw(yaw))) - yaw) < LAW_TOL
+        assert abs(float(kin.quat_yaw_rad(_quat_yaw(yaw))) - yaw) < LAW_TOL
 
 
 def test_single_support_turns_the_stance_foot_double_support_holds_the_air_relaxes():

@@ -40,6 +40,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from bhr6p_jax.control.base import N_LEGS, Obs
+from bhr6p_jax.robot import kinematics
 
 
 @dataclass(frozen=True)
@@ -79,12 +80,6 @@ class HeadingState(NamedTuple):
     yaw_filtered_rad: jnp.ndarray  # () low-passed IMU yaw
 
 
-def trunk_yaw_rad(body_quat):
-    """Yaw (about world z) of a (w, x, y, z) quaternion, in (-pi, pi]."""
-    w, x, y, z = body_quat[0], body_quat[1], body_quat[2], body_quat[3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def heading_init(dtype=jnp.float32) -> HeadingState:
     return HeadingState(jnp.zeros((N_LEGS,), dtype), jnp.zeros((), dtype))
 
@@ -96,7 +91,7 @@ def heading_step(cfg: HeadingConfig, state: HeadingState, obs: Obs, dt_s):
     (``1 - exp(-dt / filter_s)``); so are the relaxation in the air and the
     integration in single support (forward Euler of a constant rate).
     """
-    yaw = trunk_yaw_rad(obs.body_quat).astype(state.yaw_filtered_rad.dtype)
+    yaw = kinematics.quat_yaw_rad(obs.body_quat).astype(state.yaw_filtered_rad.dtype)
     # The filtered yaw follows the shortest way round, so a turn through +-pi stays continuous.
     err = jnp.arctan2(jnp.sin(yaw - state.yaw_filtered_rad), jnp.cos(yaw - state.yaw_filtered_rad))
     yaw_f = state.yaw_filtered_rad + (1.0 - math.exp(-dt_s / cfg.filter_s)) * err

@@ -78,6 +78,14 @@ class _Report:
             ("fall rate", s.get("fall_rate")),
             ("impact peak median / p95 / max [N]", [ip.get("median"), ip.get("p95"), ip.get("max")]),
             ("mean forward speed [km/h]", s.get("speed_kmh")),
+        ]
+        # Older folders' summaries have no drift or heading (the metrics came later).
+        for key, label, scale in (("lateral_drift_m", "sideways drift median / max [m]", 1.0),
+                                  ("heading_error_rad", "heading error median / max [deg]", 180.0 / np.pi)):
+            st = s.get(key)
+            if isinstance(st, dict):
+                rows.append((label, [None if st.get(k) is None else st[k] * scale for k in ("median", "max")]))
+        rows += [
             ("ZMP tracking RMS [m]", s.get("zmp_rms_m")),
             ("foot force tracking RMS [N]", s.get("force_rms_n")),
             ("diverged worlds", s.get("diverged")),

@@ -60,6 +60,12 @@ def rot_to_rpy(rot):
     return jnp.stack([roll, pitch, yaw])
 
 
+def quat_yaw_rad(quat):
+    """Yaw about world z (-pi, pi] of a (w, x, y, z) quaternion: the heading of its x axis."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def quat_to_rot(quat):
     """Rotation matrix (3, 3) of a unit quaternion (4,) in MuJoCo order (w, x, y, z)."""
     w, x, y, z = quat[0], quat[1], quat[2], quat[3]

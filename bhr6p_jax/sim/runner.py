@@ -13,6 +13,7 @@ import copy
 import dataclasses
 import functools
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -261,6 +262,9 @@ def summarize(result: Result) -> dict:
         "impact_peak_body_weights": _stats(m["impact_peak_n"][ok] / weight_n()),
         "speed_kmh": mean(m["speed_kmh"]),
         "distance_m": mean(m["distance_m"]),
+        # sizes, whichever the side: the signed per-world values are in metrics.json
+        "lateral_drift_m": _stats(np.abs(m["lateral_drift_m"][ok])),
+        "heading_error_rad": _stats(np.abs(m["heading_error_rad"][ok])),
         "zmp_rms_m": mean(m["zmp_rms_m"]),
         "force_rms_n": mean(m["force_rms_n"]),
         "diverged": int(m["diverged"].sum()),
@@ -284,6 +288,10 @@ def weight_n() -> float:
     return float(constants.ROBOT_WEIGHT_N)
 
 
+def _deg(rad):
+    return None if rad is None else math.degrees(rad)
+
+
 def format_summary(s: dict) -> str:
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
@@ -299,6 +307,10 @@ def format_summary(s: dict) -> str:
         ("impact peak p95 (body weights)", f(s["impact_peak_body_weights"]["p95"], ".2f")),
         ("mean forward speed", f(s["speed_kmh"], ".2f") + " km/h"),
         ("distance (steady walk)", f(s["distance_m"], ".2f") + " m"),
+        ("sideways drift, median / max", f(s["lateral_drift_m"]["median"], ".2f") + " / "
+         + f(s["lateral_drift_m"]["max"], ".2f") + " m"),
+        ("heading error, median / max", f(_deg(s["heading_error_rad"]["median"]), ".1f") + " / "
+         + f(_deg(s["heading_error_rad"]["max"]), ".1f") + " deg"),
         ("ZMP tracking RMS", f(s["zmp_rms_m"] * 1000 if s["zmp_rms_m"] is not None else None, ".1f") + " mm"),
         ("foot force tracking RMS", f(s["force_rms_n"], ".0f") + " N"),
         ("diverged worlds", str(s["diverged"])),
