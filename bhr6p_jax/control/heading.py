@@ -2,8 +2,8 @@
 
 Not in the paper.  The plan walks along +x with zero yaw, and every controller
 of Fig. 2 acts on the ankle's height, pitch and roll, so nothing restores the
-trunk's yaw: it is neutrally stable, and a blind walk turns (on a plane, 10-20
-deg by 16 s and metres sideways; ``benchmarks/RESULTS.md``).  This controller
+trunk's yaw: it is neutrally stable, and a blind walk turns (on a plane, 8-19
+deg by 16 s and up to 2.9 m sideways; ``benchmarks/RESULTS.md``).  This controller
 adds a yaw ``o_i`` of foot ``i`` relative to the pelvis before inverse
 kinematics, that is a rotation of the hip's yaw joint.
 
