@@ -37,6 +37,7 @@ LEG_REACH_M = _rc.LEG_LENGTH_M
 
 MAX_SPEED_KMH = 6.0
 MAX_STEP_LENGTH_M = 0.6
+SWING_SHAPES = ("box", "bell")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +73,13 @@ class GaitConfig:
       stand_s: standing double support before the first step [s].
       ramp_steps: number of shortened steps at the start; step k (1-based)
         has length min(1, k / (ramp_steps + 1)) * full step length.
+      swing_shape: "box" (lift, travel, descend vertically) or "bell" (the
+        first planner's: travel while rising and falling); see
+        :mod:`bhr6p_jax.planning.swing`.
+      swing_rise_share, swing_descent_share: shares of the swing phase spent
+        rising and descending with the box shape.
+      swing_travel_start, swing_travel_end: the part of the swing phase in
+        which the box shape's horizontal travel happens.
     """
 
     speed_kmh: float = 3.0
@@ -88,6 +96,11 @@ class GaitConfig:
     preview_r: float = 1e-6
     stand_s: float = 0.6
     ramp_steps: int = 2
+    swing_shape: str = "box"
+    swing_rise_share: float = 0.3
+    swing_descent_share: float = 0.3
+    swing_travel_start: float = 0.0
+    swing_travel_end: float = 1.0
 
     # -- derived static quantities (Python numbers) --------------------------
     @property
@@ -134,8 +147,13 @@ class GaitConfig:
     # -- validation ----------------------------------------------------------
     def validate(self) -> "GaitConfig":
         """Raise ValueError naming the offending field; return self if valid."""
+        if self.swing_shape not in SWING_SHAPES:
+            raise ValueError(f"GaitConfig.swing_shape = {self.swing_shape!r}: must be one of "
+                             f"{', '.join(SWING_SHAPES)}")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
+            if field.name == "swing_shape":
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"GaitConfig.{field.name} must be a finite number, got {value!r}")
 
@@ -154,6 +172,11 @@ class GaitConfig:
               f"> {MAX_STEP_LENGTH_M} m")
         check("step_width_m", 0.0 < self.step_width_m <= 0.5, "must lie in (0, 0.5] m")
         check("foot_lift_m", 0.0 <= self.foot_lift_m <= 0.3, "must lie in [0, 0.3] m")
+        for name in ("swing_rise_share", "swing_descent_share"):
+            check(name, 0.05 <= getattr(self, name) <= 0.45, "must lie in [0.05, 0.45]")
+        check("swing_travel_start", 0.0 <= self.swing_travel_start < self.swing_travel_end,
+              "must lie in [0, swing_travel_end)")
+        check("swing_travel_end", self.swing_travel_end <= 1.0, "must be <= 1")
         check("com_height_m", 0.2 <= self.com_height_m <= 2.0, "must lie in [0.2, 2] m")
         hip_to_ankle_m = self.pelvis_height_m - HIP_BELOW_PELVIS_M - ANKLE_HEIGHT_M
         check("pelvis_height_m", 0.5 * LEG_REACH_M <= hip_to_ankle_m < LEG_REACH_M,

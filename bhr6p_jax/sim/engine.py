@@ -9,6 +9,7 @@ non-finite is flagged ``diverged`` and cannot touch any other world's numbers.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple
 
@@ -19,6 +20,7 @@ from mujoco import mjx
 
 from bhr6p_jax import metrics as metrics_lib
 from bhr6p_jax.control import heading as heading_lib
+from bhr6p_jax.control import stabilizer as stabilizer_lib
 from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.planning import Plan
 from bhr6p_jax.robot import constants as rc
@@ -51,6 +53,11 @@ class EngineConfig:
     # Heading hold through the stance hip's yaw (not in the paper; off by default):
     # :mod:`bhr6p_jax.control.heading`.
     heading: heading_lib.HeadingConfig = field(default_factory=heading_lib.HeadingConfig)
+    # The walking stabilizer around the hierarchy (ground re-referencing, swing attitude,
+    # capture-point feedback, foot-force difference; not in the paper):
+    # :mod:`bhr6p_jax.control.stabilizer`.  The runner turns it off for every controller but
+    # ``hierarchical`` (:func:`for_controller`).
+    stabilizer: stabilizer_lib.StabilizerConfig = field(default_factory=stabilizer_lib.StabilizerConfig)
 
     def validate(self) -> "EngineConfig":
         for name in ("trace_every", "window_steps"):
@@ -61,11 +68,25 @@ class EngineConfig:
         for name in ("joint_noise_rad", "ft_noise_n"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"engine.{name}: must be >= 0, got {getattr(self, name)}")
-        try:
-            self.heading.validate()
-        except ValueError as err:
-            raise ValueError(f"engine.heading: {err}") from None
+        for name in ("heading", "stabilizer"):
+            try:
+                getattr(self, name).validate()
+            except ValueError as err:
+                raise ValueError(f"engine.{name}.{err}" if name == "stabilizer" else f"engine.{name}: {err}") from None
         return self
+
+
+# The loops beyond the paper belong to ``hierarchical`` alone: ``paper`` is the paper's
+# hierarchy as printed, and the baselines are what the paper compares against.
+STABILIZED_CONTROLLERS = ("hierarchical",)
+
+
+def for_controller(cfg: EngineConfig, name: str) -> EngineConfig:
+    """``cfg`` as it applies to controller ``name``: the stabilizer and the heading hold (both
+    beyond the paper) stay only for :data:`STABILIZED_CONTROLLERS`."""
+    if name in STABILIZED_CONTROLLERS:
+        return cfg
+    return dataclasses.replace(cfg, stabilizer=stabilizer_lib.OFF, heading=heading_lib.HeadingConfig())
 
 
 class WorldInit(NamedTuple):
@@ -95,20 +116,28 @@ def _rot_yaw(yaw):
     return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def joint_references(pelvis_pos_m, ankle_pos_m, adjustment, yaw_offset_rad=None):
+def joint_references(pelvis_pos_m, ankle_pos_m, adjustment, yaw_offset_rad=None,
+                     foot_tilt_rad=None, pelvis_tilt_rad=None):
     """Leg IK of the planned poses plus adjustments -> (2, 6) joint references.
 
     ``yaw_offset_rad`` (2,), optional: each foot's yaw relative to the pelvis
     (the heading hold's output), applied before the pitch and roll adjustments.
+    ``foot_tilt_rad`` (2, 2), optional: [pitch, roll] of each foot's reference
+    (the ground it stands on), added to the adjustment's.  ``pelvis_tilt_rad``
+    (2, 2), optional: the trunk [pitch, roll] each leg's IK takes (upright if absent).
     """
     eye = jnp.eye(3)
     qs = []
     for leg in range(2):
         ankle = ankle_pos_m[leg] + jnp.array([0.0, 0.0, 1.0]) * adjustment[leg, 0]
-        foot_rot = _rot_pitch_roll(adjustment[leg, 1], adjustment[leg, 2])
+        pitch, roll = adjustment[leg, 1], adjustment[leg, 2]
+        if foot_tilt_rad is not None:
+            pitch, roll = pitch + foot_tilt_rad[leg, 0], roll + foot_tilt_rad[leg, 1]
+        foot_rot = _rot_pitch_roll(pitch, roll)
         if yaw_offset_rad is not None:
             foot_rot = _rot_yaw(yaw_offset_rad[leg]) @ foot_rot
-        qs.append(kin.leg_ik(pelvis_pos_m, eye, ankle, foot_rot, leg))
+        pelvis_rot = eye if pelvis_tilt_rad is None else _rot_pitch_roll(pelvis_tilt_rad[leg, 0], pelvis_tilt_rad[leg, 1])
+        qs.append(kin.leg_ik(pelvis_pos_m, pelvis_rot, ankle, foot_rot, leg))
     return jnp.stack(qs)
 
 
@@ -217,23 +246,35 @@ def make_rollout(
         acc = metrics_lib.init_accum(plan.pelvis_pos_m[0, 0])
         cstate = controller.init(params)
         hstate = heading_lib.heading_init(d.qpos.dtype)
+        sstate = stabilizer_lib.stabilizer_init(d.qpos.dtype)
 
         def control_step(carry, xs):
-            d, cstate, acc, hstate = carry
+            d, cstate, acc, hstate, sstate = carry
             plan_t, k = xs
             noise = jnp.zeros((2, 6))
             if cfg.ft_noise_n > 0.0:
                 noise = cfg.ft_noise_n * jax.random.normal(jax.random.fold_in(key_n, k), (2, 6))
             obs, wrench6 = _observe(d, plan_t, weight_n, noise)
+            stab = cfg.stabilizer.on
+            if stab:
+                corr, sstate = stabilizer_lib.stabilizer_step(cfg.stabilizer, sstate, obs, plan_t, dt)
+                obs_c = obs._replace(wrench_des=corr.wrench_des, ground_offset_m=corr.ground_offset_m)
+            else:
+                obs_c = obs
             info = {}
             if cfg.trace_every and step_with_info is not None:
-                adjustment, cstate_new, info = step_with_info(params, cstate, obs, dt)
+                adjustment, cstate_new, info = step_with_info(params, cstate, obs_c, dt)
             else:
-                adjustment, cstate_new = controller.step(params, cstate, obs, dt)
+                adjustment, cstate_new = controller.step(params, cstate, obs_c, dt)
             yaw_offset = None
             if cfg.heading.on:
                 yaw_offset, hstate = heading_lib.heading_step(cfg.heading, hstate, obs, dt)
-            q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment, yaw_offset)
+            if stab:
+                ankle_ref = plan_t.ankle_pos_m.at[:, 2].add(corr.ankle_offset_m)
+                q_ref = joint_references(plan_t.pelvis_pos_m + corr.pelvis_offset_m, ankle_ref, adjustment,
+                                         yaw_offset, corr.foot_tilt_rad, corr.ik_tilt_rad)
+            else:
+                q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment, yaw_offset)
             d_in = d.replace(ctrl=_ctrl(d.ctrl, q_ref))
             if mocap_fn is not None:
                 mpos, mquat = mocap_fn(init.terrain, plan_t.time_s + dt)
@@ -299,8 +340,14 @@ def make_rollout(
                 }
                 if yaw_offset is not None:
                     trace["yaw_offset_rad"] = yaw_offset
+                if stab:
+                    trace["ground_z_m"] = sstate.ground_z_m
+                    trace["ground_tilt_rad"] = sstate.ground_tilt_rad
+                    trace["contact"] = sstate.contact
+                    trace["zmp_shift_m"] = corr.zmp_shift_m
+                    trace["ankle_offset_m"] = corr.ankle_offset_m
                 trace.update(info)
-            return (d_next, cstate_new, acc, hstate), trace
+            return (d_next, cstate_new, acc, hstate, sstate), trace
 
         if cfg.checkpoint_steps:
             control_step = jax.checkpoint(control_step)
@@ -320,16 +367,16 @@ def make_rollout(
                 # controller-state leaf keeps its value and takes the derivative that
                 # ``controller.init`` gives it (the gains computed from the parameters; zero
                 # for filter states that start at rest).
-                d_c, cstate_c, acc_c, hstate_c = jax.lax.stop_gradient(carry)
+                d_c, cstate_c, acc_c, hstate_c, sstate_c = jax.lax.stop_gradient(carry)
                 fresh = controller.init(params)
                 cstate_c = jax.tree.map(lambda v, f: v + (f - jax.lax.stop_gradient(f)), cstate_c, fresh)
-                return d_c, cstate_c, acc_c, hstate_c
+                return d_c, cstate_c, acc_c, hstate_c, sstate_c
 
             def window(carry, xs_window):
                 carry, _ = jax.lax.scan(control_step, truncate(carry), xs_window, unroll=unroll)
                 return carry, None
 
-            carry, _ = jax.lax.scan(window, (d, cstate, acc, hstate), xs)
+            carry, _ = jax.lax.scan(window, (d, cstate, acc, hstate, sstate), xs)
             if n_used < n_steps:  # the tail, a last shorter window
                 tail = jax.tree.map(lambda a: a[n_used:], (plan, ks))
                 carry, _ = jax.lax.scan(control_step, truncate(carry), tail)
@@ -345,9 +392,9 @@ def make_rollout(
                 carry, traces = jax.lax.scan(control_step, carry, xs_chunk, unroll=unroll)
                 return carry, jax.tree.map(lambda a: a[-1], traces)
 
-            (_, _, acc, _), traces = jax.lax.scan(chunk, (d, cstate, acc, hstate), xs)
+            (_, _, acc, _, _), traces = jax.lax.scan(chunk, (d, cstate, acc, hstate, sstate), xs)
         else:
-            (_, _, acc, _), _ = jax.lax.scan(control_step, (d, cstate, acc, hstate), (plan, ks), unroll=unroll)
+            (_, _, acc, _, _), _ = jax.lax.scan(control_step, (d, cstate, acc, hstate, sstate), (plan, ks), unroll=unroll)
             traces = {}
         return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s, cfg.surrogate), traces)
 

@@ -126,6 +126,7 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None, solver_iterati
     plan = make_plan(gait, cfg.run.seconds)
     controller, params, info_fn = controller_and_params(cfg.run.controller, cfg.controller)
     ecfg = dataclasses.replace(cfg.engine, control_dt_s=gait.control_dt_s, walk_start_s=walk_start_s(gait))
+    ecfg = engine.for_controller(ecfg, cfg.run.controller)
     batch = cfg.run.batch
     m_batched, in_axes, world_info = terrain.sample_worlds(
         spec, mj_model, mjx.put_model(mj_model, device=jax.local_devices()[0]), terrain_key(cfg.run.seed), batch

@@ -1,0 +1,403 @@
+"""Walking stabilizer for blind ground: the loops beyond the paper's ankle controllers.
+
+Not in the paper.  The hierarchy of Fig. 2 adjusts each ankle around a plan made
+for flat ground.  Nothing in it re-references that plan to the ground the feet
+meet, closes a loop on the centre of mass or puts the trunk's attitude into the
+swing leg, so a blind walk turns every height or slope error into leg-length
+error and trunk tilt.  The position-controlled humanoids that walk blind on
+uneven ground (Kajita et al. 2010, "Biped walking stabilization based on linear
+inverted pendulum tracking"; hrpsys-base's Stabilizer and AutoBalancer; Caron
+et al. 2019) add a few loops around the same plan.  This module has those, each
+in its own block with an ``on`` switch:
+
+**Ground re-referencing** (``terrain``).  A per-foot contact flag (vertical force
+above ``touchdown_force_n``, released below ``release_force_n`` or at the planned
+lift-off).  For ``latch_s`` after a touchdown, the landed sole's height and
+tilt are taken from the encoders and the IMU (forward kinematics in the frame
+levelled by the IMU, the other, already standing foot as the height anchor) and
+then held while the foot stands.  A standing foot's reference is its ground
+(height and tilt) instead of the flat plan, so Compliance and the VSA return to
+the ground met; the pelvis height follows the ground under the loaded feet
+(weighted by the planned load shares).  A swinging foot aims at the ground
+predicted by the plane of the standing foot (its height and tilt extended to
+the planned footfall), rising to it early when it is higher and descending
+late when it is lower; if it finds no ground at the end of its swing it keeps
+going down at ``seek_speed_m_s`` (at most ``seek_limit_m``) until it does.
+
+**Swing attitude** (``terrain.swing_imu``).  The swing leg's inverse kinematics
+takes the trunk's measured roll and pitch, so the swing foot keeps its planned
+world attitude and position under the pelvis when the trunk tilts (a standing
+leg keeps the upright pelvis of the plan: with its foot on the ground that is
+what holds the trunk up).
+
+**Capture-point (DCM) feedback** (``dcm``, Kajita 2010 Eq. 26 in its DCM form).
+The pelvis's position relative to the loaded ankles, from the encoders and the
+IMU, against the plan's, gives the CoM error ``e`` (m, horizontal); with its
+low-passed rate, the DCM error is ``xi = e + e_dot / omega``
+(``omega = sqrt(g / z_c)``).  The desired ZMP is moved by ``gain * xi`` (clipped
+to ``limit_m``) and the desired foot wrench F^d redistributed from it, so
+Compliance and Balance, which track F^d, push the CoM back to the plan.
+
+**Foot-force difference control** (``force_difference``, Kajita 2010 Eq. 14).  In
+double support, ``dz_dot = ((F_L - F_R) - (F_L^d - F_R^d)) / damping - dz / relax_s``,
+applied as ``+dz/2`` to the left ankle's height and ``-dz/2`` to the right's:
+the leg that carries more than its share is shortened.
+
+The stabilizer runs before the hierarchy each control period:
+``stabilizer_step(cfg, state, obs, plan_t, dt_s) -> (Correction, state)``; the
+engine gives the hierarchy the corrected F^d and ground offsets and applies
+the rest to the inverse kinematics.  Its state is a pytree carried per world.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from bhr6p_jax.control.base import N_LEGS, Obs
+from bhr6p_jax.planning.swing import swing_blend
+from bhr6p_jax.planning.wrench import desired_wrench
+from bhr6p_jax.robot import constants as rc
+from bhr6p_jax.robot import kinematics as kin
+
+GRAVITY_M_S2 = 9.81
+
+
+def _check(name, ok, what):
+    if not ok:
+        raise ValueError(f"{name}: {what}")
+
+
+@dataclass(frozen=True)
+class TerrainConfig:
+    """Ground re-referencing and the swing that follows it (module docstring).
+
+    touchdown_force_n, release_force_n: contact hysteresis on the vertical foot force [N].
+    latch_s: time after a touchdown over which the ground is measured [s].
+    filter_s: time constant of that measurement's low-pass [s].
+    max_tilt_rad: bound on a measured ground tilt [rad].
+    max_step_m: bound on a landed foot's height relative to the standing one [m].
+    seek_speed_m_s, seek_limit_m: touchdown seeking below the predicted ground.
+    swing_imu: the swing leg's inverse kinematics takes the trunk's roll and pitch.
+    predict_slope: the swing foot aims at the standing foot's plane, not its height.
+    """
+
+    on: bool = True
+    touchdown_force_n: float = 90.0
+    release_force_n: float = 25.0
+    latch_s: float = 0.08
+    filter_s: float = 0.015
+    max_tilt_rad: float = 0.2
+    max_step_m: float = 0.12
+    seek_speed_m_s: float = 0.25
+    seek_limit_m: float = 0.06
+    swing_imu: bool = True
+    predict_slope: bool = True
+
+    def validate(self):
+        _check("release_force_n", 0.0 < self.release_force_n < self.touchdown_force_n,
+               f"must lie in (0, touchdown_force_n), got {self.release_force_n}")
+        _check("touchdown_force_n", self.touchdown_force_n <= 1000.0,
+               f"must be <= 1000 N, got {self.touchdown_force_n}")
+        _check("latch_s", 0.0 < self.latch_s <= 1.0, f"must lie in (0, 1] s, got {self.latch_s}")
+        _check("filter_s", 0.0 < self.filter_s <= 1.0, f"must lie in (0, 1] s, got {self.filter_s}")
+        _check("max_tilt_rad", 0.0 <= self.max_tilt_rad <= 0.5,
+               f"must lie in [0, 0.5] rad, got {self.max_tilt_rad}")
+        _check("max_step_m", 0.0 <= self.max_step_m <= 0.3, f"must lie in [0, 0.3] m, got {self.max_step_m}")
+        _check("seek_speed_m_s", 0.0 <= self.seek_speed_m_s <= 2.0,
+               f"must lie in [0, 2] m/s, got {self.seek_speed_m_s}")
+        _check("seek_limit_m", 0.0 <= self.seek_limit_m <= 0.2,
+               f"must lie in [0, 0.2] m, got {self.seek_limit_m}")
+        return self
+
+
+@dataclass(frozen=True)
+class DcmConfig:
+    """Capture-point feedback into the desired ZMP (module docstring).
+
+    gain: ZMP shift per metre of DCM error (dimensionless).
+    velocity_filter_s: time constant of the CoM-error rate's low-pass [s].
+    limit_x_m, limit_y_m: bounds on the ZMP shift [m].
+    """
+
+    on: bool = True
+    gain: float = 1.0
+    velocity_filter_s: float = 0.03
+    limit_x_m: float = 0.06
+    limit_y_m: float = 0.04
+
+    def validate(self):
+        _check("gain", 0.0 <= self.gain <= 20.0, f"must lie in [0, 20], got {self.gain}")
+        _check("velocity_filter_s", 0.0 < self.velocity_filter_s <= 1.0,
+               f"must lie in (0, 1] s, got {self.velocity_filter_s}")
+        for name in ("limit_x_m", "limit_y_m"):
+            _check(name, 0.0 <= getattr(self, name) <= 0.2, f"must lie in [0, 0.2] m, got {getattr(self, name)}")
+        return self
+
+
+@dataclass(frozen=True)
+class ForceDifferenceConfig:
+    """Foot-force difference control in double support (module docstring).
+
+    damping_n_s_m: D [N s/m]; relax_s: T [s]; limit_m: bound on dz [m];
+    min_force_n: both feet must carry this much for the loop to act [N].
+    """
+
+    on: bool = True
+    damping_n_s_m: float = 3500.0
+    relax_s: float = 1.0
+    limit_m: float = 0.04
+    min_force_n: float = 50.0
+
+    def validate(self):
+        _check("damping_n_s_m", 100.0 <= self.damping_n_s_m <= 1e6,
+               f"must lie in [100, 1e6] N s/m, got {self.damping_n_s_m}")
+        _check("relax_s", 0.01 <= self.relax_s <= 100.0, f"must lie in [0.01, 100] s, got {self.relax_s}")
+        _check("limit_m", 0.0 <= self.limit_m <= 0.1, f"must lie in [0, 0.1] m, got {self.limit_m}")
+        _check("min_force_n", 0.0 <= self.min_force_n <= 500.0,
+               f"must lie in [0, 500] N, got {self.min_force_n}")
+        return self
+
+
+@dataclass(frozen=True)
+class StabilizerConfig:
+    """Static settings of the stabilizer (hashable; a change recompiles).
+
+    ``on = False`` turns every loop off (the paper's hierarchy alone); each block
+    has its own ``on``.  ``com_height_m`` is the pendulum height of the DCM.
+    """
+
+    on: bool = True
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    dcm: DcmConfig = field(default_factory=DcmConfig)
+    force_difference: ForceDifferenceConfig = field(default_factory=ForceDifferenceConfig)
+    com_height_m: float = 0.7
+
+    def validate(self) -> "StabilizerConfig":
+        for name in ("terrain", "dcm", "force_difference"):
+            try:
+                getattr(self, name).validate()
+            except ValueError as err:
+                raise ValueError(f"{name}.{err}") from None
+        _check("com_height_m", 0.2 <= self.com_height_m <= 2.0,
+               f"must lie in [0.2, 2] m, got {self.com_height_m}")
+        return self
+
+    @property
+    def terrain_on(self) -> bool:
+        return self.on and self.terrain.on
+
+    @property
+    def dcm_on(self) -> bool:
+        return self.on and self.dcm.on
+
+    @property
+    def force_difference_on(self) -> bool:
+        return self.on and self.force_difference.on
+
+
+OFF = StabilizerConfig(on=False)
+
+
+class StabilizerState(NamedTuple):
+    contact: jnp.ndarray  # (2,) 1.0 while the foot is on the ground
+    contact_s: jnp.ndarray  # (2,) time since its touchdown [s]
+    ground_z_m: jnp.ndarray  # (2,) height of the ground under each foot (latched)
+    ground_tilt_rad: jnp.ndarray  # (2, 2) [pitch, roll] of that ground (latched)
+    liftoff_tilt_rad: jnp.ndarray  # (2, 2) the foot's tilt reference when it lifted off
+    seek_m: jnp.ndarray  # (2,) touchdown seeking below the predicted ground (<= 0)
+    swing_imu_weight: jnp.ndarray  # (2,) weight of the trunk attitude in each leg's IK
+    com_error_m: jnp.ndarray  # (2,) last CoM error
+    com_rate_m_s: jnp.ndarray  # (2,) its low-passed rate
+    force_difference_m: jnp.ndarray  # () dz
+
+
+def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
+    z2, z22 = jnp.zeros((N_LEGS,), dtype), jnp.zeros((N_LEGS, 2), dtype)
+    return StabilizerState(
+        contact=jnp.ones((N_LEGS,), dtype), contact_s=jnp.ones((N_LEGS,), dtype),
+        ground_z_m=z2, ground_tilt_rad=z22, liftoff_tilt_rad=z22, seek_m=z2,
+        swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
+        force_difference_m=jnp.zeros((), dtype),
+    )
+
+
+class Correction(NamedTuple):
+    """What the stabilizer changes in one control period (per world).
+
+    wrench_des (2, 3): F^d for the hierarchy, from the DCM-corrected ZMP.
+    ankle_offset_m (2,): added to each planned ankle height (ground, seeking, force difference).
+    ground_offset_m (2,): the ground part of it (the VSA's planned sole heights).
+    foot_tilt_rad (2, 2): [pitch, roll] of each foot's reference before the adjustments.
+    pelvis_offset_m (3,): added to the planned pelvis position.
+    ik_tilt_rad (2, 2): trunk [pitch, roll] that each leg's inverse kinematics takes.
+    zmp_shift_m (2,): the DCM's move of the desired ZMP.
+    """
+
+    wrench_des: jnp.ndarray
+    ankle_offset_m: jnp.ndarray
+    ground_offset_m: jnp.ndarray
+    foot_tilt_rad: jnp.ndarray
+    pelvis_offset_m: jnp.ndarray
+    ik_tilt_rad: jnp.ndarray
+    zmp_shift_m: jnp.ndarray
+
+
+def no_correction(obs: Obs) -> Correction:
+    dtype = obs.wrench.dtype
+    z2, z22 = jnp.zeros((N_LEGS,), dtype), jnp.zeros((N_LEGS, 2), dtype)
+    return Correction(obs.wrench_des, z2, z2, z22, jnp.zeros((3,), dtype), z22, jnp.zeros((2,), dtype))
+
+
+def levelled_kinematics(body_quat, joint_pos_rad):
+    """Ankle points, sole points and foot [pitch, roll] of both legs in the pelvis frame levelled
+    by the IMU (its yaw removed): ``(ankle (2, 3), sole (2, 3), tilt (2, 2), trunk [pitch, roll])``."""
+    q = body_quat / jnp.linalg.norm(body_quat)
+    rot = kin.quat_to_rot(q)
+    level = kin.rot_z(-kin.quat_yaw_rad(q)) @ rot
+    trunk_rpy = kin.rot_to_rpy(level)
+    ankles, soles, tilts = [], [], []
+    for leg in range(N_LEGS):
+        a, f = kin.leg_fk(joint_pos_rad[leg], leg)
+        a_w, f_w = level @ a, level @ f
+        ankles.append(a_w)
+        soles.append(a_w - f_w[:, 2] * rc.ANKLE_TO_SOLE_M)
+        rpy = kin.rot_to_rpy(f_w)
+        tilts.append(jnp.stack([rpy[1], rpy[0]]))
+    return jnp.stack(ankles), jnp.stack(soles), jnp.stack(tilts), jnp.stack([trunk_rpy[1], trunk_rpy[0]])
+
+
+def _ground_height_at(z_m, tilt_rad, dx_m, dy_m):
+    """Height of the plane through ``z_m`` with [pitch, roll] ``tilt_rad`` at (dx, dy) from it:
+    a positive pitch turns the toe down, so the ground falls ahead; a positive roll raises +y."""
+    return z_m - jnp.tan(tilt_rad[..., 0]) * dx_m + jnp.tan(tilt_rad[..., 1]) * dy_m
+
+
+def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, plan_t, dt_s):
+    """One control period -> ``(Correction, state)`` (module docstring).
+
+    ``plan_t`` is the plan's sample (:class:`bhr6p_jax.planning.Plan` fields at one
+    instant): the planned ZMP, pelvis, ankles and swing phase.
+    """
+    dtype = state.ground_z_m.dtype
+    if not cfg.on:
+        return no_correction(obs), state
+    fz = obs.wrench[:, 0].astype(dtype)
+    support = jnp.asarray(obs.support_planned, dtype)
+    phase = jnp.asarray(plan_t.swing_phase, dtype)
+    lift_h = jnp.asarray(plan_t.ankle_height_m, dtype)
+    ankle_plan = jnp.asarray(plan_t.ankle_pos_m, dtype)
+    ankle_w, sole_w, foot_tilt, trunk_tilt = levelled_kinematics(
+        obs.body_quat.astype(dtype), obs.joint_pos_rad.astype(dtype))
+
+    # ---- contact flags -----------------------------------------------------------------
+    tcfg = cfg.terrain
+    early_swing = (support < 0.5) & (phase < 0.25)  # planned lift-off: the foot is released
+    on = fz > tcfg.touchdown_force_n
+    off = fz < tcfg.release_force_n
+    was = state.contact > 0.5
+    now = (~early_swing) & (on | (was & ~off))
+    touchdown = now & ~was
+    contact = now.astype(dtype)
+    contact_s = jnp.where(now, state.contact_s + dt_s, 0.0)
+
+    ground_z, ground_tilt, seek = state.ground_z_m, state.ground_tilt_rad, state.seek_m
+    liftoff_tilt = jnp.where((was & ~now)[:, None], ground_tilt, state.liftoff_tilt_rad)
+    if cfg.terrain_on:
+        # The other foot is the height anchor while it has stood longer than this one.
+        other = jnp.array([1, 0])
+        anchored = now[other] & (contact_s[other] > contact_s)
+        est_z = ground_z[other] + sole_w[:, 2] - sole_w[other, 2]
+        est_z = jnp.clip(est_z, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
+        est_tilt = jnp.clip(foot_tilt, -tcfg.max_tilt_rad, tcfg.max_tilt_rad)
+        measuring = now & (contact_s <= tcfg.latch_s) & anchored
+        a = 1.0 - math.exp(-dt_s / tcfg.filter_s)
+        ground_z = jnp.where(touchdown & anchored, est_z, ground_z)
+        ground_z = jnp.where(measuring, ground_z + a * (est_z - ground_z), ground_z)
+        ground_tilt = jnp.where(measuring[:, None], ground_tilt + a * (est_tilt - ground_tilt), ground_tilt)
+        # Touchdown seeking: past the planned footfall (or in its last tenth) without ground.
+        seeking = (~now) & ((support > 0.5) | (phase > 0.9))
+        seek = jnp.where(now, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
+                                                                    -tcfg.seek_limit_m), seek))
+        # A swinging foot aims at the standing foot's ground extended to where it is planned.
+        d_xy = ankle_plan[:, :2] - ankle_plan[other, :2]
+        if tcfg.predict_slope:
+            target = _ground_height_at(ground_z[other], ground_tilt[other], d_xy[:, 0], d_xy[:, 1])
+        else:
+            target = ground_z[other]
+        s_up = swing_blend(jnp.clip(phase / 0.3, 0.0, 1.0))
+        s_down = swing_blend(jnp.clip((phase - 0.6) / 0.35, 0.0, 1.0))
+        blend = jnp.where(target > ground_z, s_up, s_down)
+        blend = jnp.where(support > 0.5, 1.0, blend)  # past the footfall: at the target
+        swing_base = ground_z + (target - ground_z) * blend
+        base = jnp.where(now, ground_z, swing_base)
+        # A foot on the ground drops what is left of its planned lift.
+        ankle_offset = jnp.where(now, ground_z - lift_h, swing_base + seek)
+        tilt_target = ground_tilt[other]
+        tilt_ref = jnp.where(now[:, None], ground_tilt,
+                             liftoff_tilt + (tilt_target - liftoff_tilt) * swing_blend(jnp.clip(phase / 0.8, 0.0, 1.0))[:, None])
+        f_des = jnp.maximum(obs.wrench_des[:, 0].astype(dtype), 0.0)
+        share = f_des / jnp.maximum(jnp.sum(f_des), 1e-6)
+        pelvis_z = jnp.sum(share * base)
+        w_target = 1.0 - contact if tcfg.swing_imu else jnp.zeros_like(contact)
+        w_imu = state.swing_imu_weight + (1.0 - math.exp(-dt_s / 0.02)) * (w_target - state.swing_imu_weight)
+    else:
+        base = jnp.zeros((N_LEGS,), dtype)
+        ankle_offset = base
+        tilt_ref = jnp.zeros((N_LEGS, 2), dtype)
+        pelvis_z = jnp.zeros((), dtype)
+        w_imu = state.swing_imu_weight
+
+    # ---- capture-point feedback ----------------------------------------------------------
+    wrench_des = obs.wrench_des
+    zmp_shift = jnp.zeros((2,), dtype)
+    com_err, com_rate = state.com_error_m, state.com_rate_m_s
+    if cfg.dcm_on:
+        dc = cfg.dcm
+        load = jnp.maximum(fz, 0.0)
+        w_load = load / jnp.maximum(jnp.sum(load), 1e-6)
+        pelvis_plan = jnp.asarray(plan_t.pelvis_pos_m, dtype)
+        rel_meas = -ankle_w[:, :2]
+        rel_plan = pelvis_plan[None, :2] - ankle_plan[:, :2]
+        err = jnp.sum(w_load[:, None] * (rel_meas - rel_plan), axis=0)
+        loaded = jnp.sum(load) > tcfg.touchdown_force_n
+        err = jnp.where(loaded, err, com_err)
+        rate = jnp.clip((err - com_err) / dt_s, -1.0, 1.0)
+        com_rate = com_rate + (1.0 - math.exp(-dt_s / dc.velocity_filter_s)) * (rate - com_rate)
+        com_err = err
+        omega = math.sqrt(GRAVITY_M_S2 / cfg.com_height_m)
+        xi = com_err + com_rate / omega
+        lim = jnp.array([dc.limit_x_m, dc.limit_y_m], dtype)
+        zmp_shift = jnp.clip(dc.gain * xi, -lim, lim)
+        total_fz = jnp.sum(obs.wrench_des[:, 0]).astype(dtype)
+        zmp_des = jnp.asarray(plan_t.zmp_plan_m, dtype) + zmp_shift
+        wrench_des = desired_wrench(zmp_des, ankle_plan[:, :2], support, total_fz).astype(obs.wrench_des.dtype)
+
+    # ---- foot-force difference -------------------------------------------------------------
+    fdiff = state.force_difference_m
+    if cfg.force_difference_on:
+        fc = cfg.force_difference
+        both = (fz[0] > fc.min_force_n) & (fz[1] > fc.min_force_n) & (support[0] > 0.5) & (support[1] > 0.5)
+        d_f = (fz[0] - fz[1]) - (wrench_des[0, 0] - wrench_des[1, 0]).astype(dtype)
+        rate = jnp.where(both, d_f / fc.damping_n_s_m, 0.0) - fdiff / fc.relax_s
+        fdiff = jnp.clip(fdiff + dt_s * rate, -fc.limit_m, fc.limit_m)
+        ankle_offset = ankle_offset + jnp.stack([0.5 * fdiff, -0.5 * fdiff])
+
+    w = w_imu[:, None]
+    corr = Correction(
+        wrench_des=wrench_des,
+        ankle_offset_m=ankle_offset,
+        ground_offset_m=base,
+        foot_tilt_rad=tilt_ref,
+        pelvis_offset_m=jnp.stack([jnp.zeros((), dtype), jnp.zeros((), dtype), pelvis_z]),
+        ik_tilt_rad=w * trunk_tilt[None, :],
+        zmp_shift_m=zmp_shift,
+    )
+    new_state = StabilizerState(
+        contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
+        liftoff_tilt_rad=liftoff_tilt, seek_m=seek, swing_imu_weight=w_imu,
+        com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff,
+    )
+    return corr, new_state
