@@ -26,7 +26,9 @@ def _add_rollout(sub):
     p.add_argument("--seconds", type=float, help="simulated seconds per world")
     p.add_argument("--seed", type=int, help="seed of the per-world keys")
     p.add_argument("--speed-kmh", type=float, help="walking speed of the plan")
-    p.add_argument("--controller", help="hierarchical | spring_damper | position")
+    p.add_argument("--controller",
+                   help="hierarchical (default) | paper (the hierarchy without the stabilizer and heading hold) "
+                   "| spring_damper | position")
     p.add_argument("--trace-every", type=int, default=None, help="control steps per trace sample (with --out)")
     p.add_argument("--out", type=Path, help="folder for metrics.json, summary.json, traces.npz, config.yaml")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -155,7 +157,7 @@ def _cmd_reproduce(args) -> int:
     results = reproduce.run(args.experiment, base, base.run.batch, args.out, show_progress=not args.quiet)
     figures.save_all(results, args.out)
     table = {
-        name: {k: v[k] for k in ("paper", "ours", "baseline", "unit", "reached", "values")}
+        name: {k: v[k] for k in ("paper", "ours", "paper_controller", "baseline", "unit", "reached", "values")}
         for name, v in results.items()
     }
     atomic_write(args.out / "results.json", json.dumps(table, indent=2, default=float).encode())

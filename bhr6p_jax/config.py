@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-CONTROLLERS = ("hierarchical", "spring_damper", "position")
+# ``paper`` is the hierarchy as printed: the parameters of ``hierarchical`` without the engine's
+# loops beyond the paper (``engine.stabilizer``, ``engine.heading``), which only ``hierarchical`` runs.
+CONTROLLERS = ("hierarchical", "paper", "spring_damper", "position")
 
 
 class ConfigError(ValueError):

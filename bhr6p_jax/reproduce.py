@@ -16,6 +16,11 @@
 
 Every experiment is a batched rollout of :mod:`bhr6p_jax.sim.runner`; the numbers reported are the
 true metrics.  Where the paper's figure is not reached the table says so with the measured value.
+
+``ours`` and ``reached`` are those of ``hierarchical``, the default controller, which runs the
+engine's loops beyond the paper (``engine.stabilizer``, ``engine.heading``).  Beside it,
+``paper_controller`` gives the same numbers for ``paper``, the hierarchy as printed (the same
+parameters without those loops), so that the table shows what the paper's method alone reaches.
 """
 from __future__ import annotations
 
@@ -29,6 +34,9 @@ from bhr6p_jax import config as config_lib
 from bhr6p_jax.sim import runner
 
 EXPERIMENTS = ("fig9", "fig10", "fig12", "table2")
+COLUMNS = ("experiment", "paper", "ours", "paper_controller", "baseline", "reached")
+"""The printed table's columns (``paper``: the paper's figure; ``paper_controller``: the
+``paper`` controller's measurement)."""
 PLATFORM_RATE_DEG_S = 5.73
 PLATFORM_DELAY_S = 1.0
 PLATFORM_MAX_DEG = 30.0
@@ -54,9 +62,12 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def _cfg(base: config_lib.RunConfig, **run) -> config_lib.RunConfig:
+    from bhr6p_jax.control import registry
+
     cfg = dataclasses.replace(base, run=dataclasses.replace(base.run, **run))
-    if cfg.run.controller != "hierarchical":
-        # Baselines run with their own parameters; a config tunes the hierarchy.
+    if cfg.run.controller not in registry.HIERARCHY_NAMES:
+        # Baselines run with their own parameters; a config tunes the hierarchy, of both
+        # ``hierarchical`` and ``paper``, so that the two differ by the engine's loops alone.
         cfg = dataclasses.replace(cfg, controller={})
     return cfg
 
@@ -90,6 +101,7 @@ def fig9(base, batch, show_progress, out_dir) -> dict:
     return {
         "paper": "DSD faster at first, slower later",
         "ours": f"x{early_ratio:.1f} deflection at 5 ms; t90 {t90_dsd:.2f} s vs {t90_sd:.2f} s",
+        "paper_controller": "the same (a model: no controller runs)",
         "baseline": "single spring-damper, same final value and t50",
         "unit": "",
         "reached": bool(reached),
@@ -105,22 +117,28 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
     cfg = dataclasses.replace(_cfg(base, **common), gait=dataclasses.replace(base.gait, speed_kmh=4.09))
     cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
     out = {}
-    for name in ("hierarchical", "spring_damper", "position"):
+    for name in ("hierarchical", "paper", "spring_damper", "position"):
         res, summ = _run(_cfg(cfg, controller=name), show_progress)
         out[name] = (res, summ)
     peak = {k: float(np.median(v[0].metrics["impact_peak_n"])) for k, v in out.items()}
     falls = {k: float(v[1]["fall_rate"]) for k, v in out.items()}
-    reduction = 100.0 * (1.0 - peak["hierarchical"] / peak["spring_damper"])
-    reached = reduction >= 50.0 and falls["hierarchical"] == 0.0
+    reduction = {k: 100.0 * (1.0 - peak[k] / peak["spring_damper"]) for k in ("hierarchical", "paper")}
+    reached = reduction["hierarchical"] >= 50.0 and falls["hierarchical"] == 0.0
+
+    def text(k):
+        return (f"{-reduction[k]:+.1f} % (median peak {peak[k]:.0f} N vs {peak['spring_damper']:.0f} N); "
+                f"falls {falls[k]:.0%}")
+
     return {
         "paper": "-53.6 % max contact force; spring-damper falls",
-        "ours": f"{-reduction:+.1f} % (median peak {peak['hierarchical']:.0f} N vs {peak['spring_damper']:.0f} N); "
-        f"falls {falls['hierarchical']:.0%}",
+        "ours": text("hierarchical"),
+        "paper_controller": text("paper"),
         "baseline": f"spring-damper falls {falls['spring_damper']:.0%}; position {peak['position']:.0f} N, "
         f"falls {falls['position']:.0%}",
         "unit": "% of peak vertical foot force",
         "reached": bool(reached),
-        "values": {"peak_median_n": peak, "fall_rate": falls, "reduction_pct": reduction},
+        "values": {"peak_median_n": peak, "fall_rate": falls, "reduction_pct": reduction["hierarchical"],
+                   "paper_reduction_pct": reduction["paper"]},
         "results": {k: v[0] for k, v in out.items()},
     }
 
@@ -157,7 +175,7 @@ def fig12(base, batch, show_progress, out_dir) -> dict:
     )
     cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
     out = {}
-    for name in ("hierarchical", "position"):
+    for name in ("hierarchical", "paper", "position"):
         res, summ = _run(_cfg(cfg, controller=name), show_progress)
         out[name] = res
 
@@ -173,16 +191,19 @@ def fig12(base, batch, show_progress, out_dir) -> dict:
         return up, down
 
     up, down = survived(out["hierarchical"])
+    up_paper, down_paper = survived(out["paper"])
     up_p, down_p = survived(out["position"])
     lo, hi = sorted([up, down])
     reached = lo >= 8.3 and hi >= 12.5
     return {
         "paper": "-12.5 ... +8.3 deg",
         "ours": f"toe-down -{down:.1f} ... toe-up +{up:.1f} deg",
+        "paper_controller": f"toe-down -{down_paper:.1f} ... toe-up +{up_paper:.1f} deg",
         "baseline": f"position: -{down_p:.1f} ... +{up_p:.1f} deg",
         "unit": "deg of platform tilt survived (worst world)",
         "reached": bool(reached),
-        "values": {"toe_up_deg": up, "toe_down_deg": down, "position_toe_up_deg": up_p,
+        "values": {"toe_up_deg": up, "toe_down_deg": down, "paper_toe_up_deg": up_paper,
+                   "paper_toe_down_deg": down_paper, "position_toe_up_deg": up_p,
                    "position_toe_down_deg": down_p},
         "results": out,
     }
@@ -195,23 +216,34 @@ def table2(base, batch, show_progress, out_dir) -> dict:
     )
     cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
     out = {}
-    for name in ("hierarchical", "position"):
+    for name in ("hierarchical", "paper", "position"):
         out[name] = _run(_cfg(cfg, controller=name), show_progress)
-    res, summ = out["hierarchical"]
-    n = summ["worlds"]
-    k = summ["falls"]
-    lo, hi = wilson_interval(k, n)
+
+    def falls(summ):
+        n, k = summ["worlds"], summ["falls"]
+        lo, hi = wilson_interval(k, n)
+        text = (f"fall rate {k}/{n} = {k / n:.1%} (95 % CI {lo:.1%}-{hi:.1%}), "
+                f"{summ['speed_kmh'] or 0:.2f} km/h, ZMP RMS {1000 * (summ['zmp_rms_m'] or 0):.0f} mm")
+        return n, k, (lo, hi), text
+
+    summ = out["hierarchical"][1]
+    n, k, (lo, hi), ours = falls(summ)
+    summ_paper = out["paper"][1]
+    n_paper, k_paper, ci_paper, paper_text = falls(summ_paper)
     pos = out["position"][1]
     return {
         "paper": "no fall at 4.09 km/h (h 4 cm, alpha 5 deg, beta 2 deg)",
-        "ours": f"fall rate {k}/{n} = {k / n:.1%} (95 % CI {lo:.1%}-{hi:.1%}), "
-        f"{summ['speed_kmh'] or 0:.2f} km/h, ZMP RMS {1000 * (summ['zmp_rms_m'] or 0):.0f} mm",
+        "ours": ours,
+        "paper_controller": paper_text,
         "baseline": f"position: fall rate {pos['falls']}/{pos['worlds']}",
         "unit": "fall rate over randomized courses",
         "reached": bool(k / n <= 0.01) if n else False,
         "values": {"fall_rate": k / n if n else None, "ci95": [lo, hi], "worlds": n,
                    "speed_kmh": summ["speed_kmh"], "zmp_rms_m": summ["zmp_rms_m"],
-                   "force_rms_n": summ["force_rms_n"], "position_fall_rate": pos["fall_rate"]},
+                   "force_rms_n": summ["force_rms_n"],
+                   "paper_fall_rate": k_paper / n_paper if n_paper else None, "paper_ci95": list(ci_paper),
+                   "paper_speed_kmh": summ_paper["speed_kmh"], "paper_zmp_rms_m": summ_paper["zmp_rms_m"],
+                   "paper_force_rms_n": summ_paper["force_rms_n"], "position_fall_rate": pos["fall_rate"]},
         "results": {k: v[0] for k, v in out.items()},
     }
 
@@ -226,15 +258,15 @@ def run(which: str, base: config_lib.RunConfig, batch: int, out_dir, show_progre
 
 def table_rows(results: dict[str, dict]) -> list[dict[str, Any]]:
     return [
-        {"experiment": k, "paper": v["paper"], "ours": v["ours"], "baseline": v["baseline"], "unit": v["unit"],
-         "reached": v["reached"]}
+        {"experiment": k, "paper": v["paper"], "ours": v["ours"], "paper_controller": v["paper_controller"],
+         "baseline": v["baseline"], "unit": v["unit"], "reached": v["reached"]}
         for k, v in results.items()
     ]
 
 
 def format_table(results: dict[str, dict]) -> str:
     rows = table_rows(results)
-    cols = ("experiment", "paper", "ours", "baseline", "reached")
+    cols = COLUMNS
     widths = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in cols}
     line = lambda r: "  ".join(str(r[c]).ljust(widths[c]) for c in cols)
     return "\n".join([line({c: c for c in cols}), line({c: "-" * widths[c] for c in cols})] + [line(r) for r in rows])

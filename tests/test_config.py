@@ -48,6 +48,38 @@ def test_bad_values_name_the_key(data, key):
     assert key in msg and "\n" not in msg
 
 
+def test_paper_controller_and_its_overrides():
+    from bhr6p_jax.control import params as params_lib
+    from bhr6p_jax.sim import runner
+
+    cfg = config_lib.build({"run": {"controller": "paper"}, "controller": {"holding.z.k1": 2.0e6}})
+    assert cfg.run.controller == "paper" and cfg.controller == {"holding.z.k1": 2.0e6}
+    assert config_lib.build({}, {"run.controller": "paper"}).run.controller == "paper"
+    for name in ("hierarchical", "paper"):
+        _, params, _ = runner.controller_and_params(name, cfg.controller)
+        assert float(params_lib.flatten_dotted(params)["holding.z.k1"]) == 2.0e6
+    for name in ("spring_damper", "position"):
+        with pytest.raises(config_lib.ConfigError) as err:
+            runner.controller_and_params(name, cfg.controller)
+        msg = str(err.value)
+        assert "\n" not in msg and "holding.z.k1" in msg and "paper" in msg and repr(name) in msg
+
+
+def test_unknown_controller_is_one_line_naming_the_choices():
+    with pytest.raises(config_lib.ConfigError) as err:
+        config_lib.build({"run": {"controller": "papers"}})
+    msg = str(err.value)
+    assert "\n" not in msg and "controller" in msg
+    assert all(name in msg for name in config_lib.CONTROLLERS)
+
+
+def test_cli_unknown_controller_exits_2_with_one_line():
+    res = _cli("rollout", "--controller", "pid", "--json")
+    assert res.returncode == 2 and res.stdout == ""
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "paper" in lines[0], res.stderr
+
+
 def test_batch_bound_is_inclusive():
     # a GPU holds millions of worlds at once (chunks above that), so the bound is far above 1 M
     assert config_lib.MAX_BATCH > 4_000_000

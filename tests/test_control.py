@@ -704,6 +704,32 @@ def test_position_controller_is_zero():
 
 # ---------------------------------------------------------------- parameters
 
+def test_paper_is_the_hierarchy_with_the_same_parameters():
+    """``paper`` differs from ``hierarchical`` only in the engine's loops beyond the paper, so
+    the registry gives it the same controller and defaults (and overrides for both)."""
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax.control import registry
+
+    assert registry.NAMES == config_lib.CONTROLLERS == ("hierarchical", "paper", "spring_damper", "position")
+    assert registry.HIERARCHY_NAMES == ("hierarchical", "paper")
+    _, h_params, h_info = registry.make("hierarchical")
+    _, p_params, p_info = registry.make("paper")
+    assert p_info is not None and type(p_params) is type(h_params)
+    h, p = pm.flatten_dotted(h_params), pm.flatten_dotted(p_params)
+    assert h.keys() == p.keys()
+    for name in h:
+        np.testing.assert_array_equal(np.asarray(p[name]), np.asarray(h[name]), err_msg=name)
+
+
+def test_unknown_controller_name_is_one_line():
+    from bhr6p_jax.control import registry
+
+    with pytest.raises(ValueError) as err:
+        registry.make("pid")
+    msg = str(err.value)
+    assert "\n" not in msg and "'pid'" in msg and "paper" in msg
+
+
 def test_dotted_names_bounds_and_replace():
     flat = pm.flatten_dotted(HIER_PARAMS)
     for name in ["holding.z.k1", "holding.z.q", "holding.pitch.d2", "compliance.roll.r",

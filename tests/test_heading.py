@@ -1,5 +1,6 @@
-"""The heading hold (bhr6p_jax.control.heading): its update law, its configuration, and the
-foot yaw it gives the leg inverse kinematics, checked by forward kinematics."""
+"""The heading hold (bhr6p_jax.control.heading): its update law, its configuration, the
+controllers that run it (with the stabilizer, ``hierarchical`` alone), and the foot yaw it gives
+the leg inverse kinematics, checked by forward kinematics."""
 import math
 
 import jax
@@ -109,3 +110,17 @@ def test_config_keys_and_bounds():
         config_lib.build({"engine": {"heading": {"gain_per_s": -1.0}}})
     with pytest.raises(config_lib.ConfigError, match=r"^engine.heading: clamp_rad: must be in"):
         config_lib.build({"engine": {"heading": {"clamp_rad": 0.0}}})
+
+
+@pytest.mark.parametrize("name", ["paper", "spring_damper", "position"])
+def test_loops_beyond_the_paper_are_off_for_every_controller_but_hierarchical(name):
+    cfg = engine.EngineConfig(heading=hd.HeadingConfig(gain_per_s=3.0))
+    assert cfg.stabilizer.on and cfg.heading.on
+    assert engine.for_controller(cfg, "hierarchical") == cfg
+    off = engine.for_controller(cfg, name)
+    assert off.stabilizer.on is False and not off.heading.on
+    assert engine.for_controller(engine.EngineConfig(), name).stabilizer.on is False
+    # Nothing else changes: the same rollout settings, the paper's hierarchy as printed.
+    import dataclasses
+
+    assert dataclasses.replace(off, stabilizer=cfg.stabilizer, heading=cfg.heading) == cfg

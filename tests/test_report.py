@@ -4,8 +4,9 @@ must load every image without a script or console error; bad input gets one erro
 
 Everything runs in this process.  The rollout and the sweep have the shapes that
 tests/test_sim.py and tests/test_sweep.py compile (the sweep's compiled program stays in memory
-for test_sweep.py, the rollout's is shared through JAX's persistent cache); the envelope is one
-compiled program of one chunk.  Without Chromium the page checks skip, unless BHR6P_REQUIRE_CHROMIUM=1
+for test_sweep.py, the rollout's is shared through JAX's persistent cache); the envelope is two
+compiled programs of one chunk each (the sweep's hierarchical set with the stabilizer, the paper's
+hierarchy and the baselines without).  Without Chromium the page checks skip, unless BHR6P_REQUIRE_CHROMIUM=1
 (as in CI), where they fail; BHR6P_REQUIRE_RENDERING=1 makes the snapshots mandatory too.
 """
 import contextlib
@@ -16,6 +17,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -156,6 +158,42 @@ def test_reproduce_report_embeds_its_figures(tmp_path, capsys):
     assert page.count('src="data:image/png;base64,') == 1 and 'alt="fig9.png"' in page
 
 
+def test_reproduce_reports_the_paper_controller_beside_hierarchical(tmp_path, monkeypatch):
+    """Every experiment gives ``paper``'s numbers beside ``ours`` (``hierarchical``, which alone
+    decides ``reached``); ``paper`` takes the config's hierarchy parameters, the baselines not.
+    A stand-in rollout (no physics) where ``paper`` falls in one world and ``hierarchical`` never."""
+    from types import SimpleNamespace
+
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax import reproduce
+
+    runs = []
+    peak = {"hierarchical": 500.0, "paper": 600.0, "spring_damper": 1000.0, "position": 1500.0}
+
+    def fake_run(cfg, show_progress):
+        name, n = cfg.run.controller, cfg.run.batch
+        runs.append((name, dict(cfg.controller)))
+        res = SimpleNamespace(metrics={"impact_peak_n": np.full(n, peak[name]), "fall_time_s": np.full(n, np.inf)},
+                              terrain={"sign": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)})
+        falls = int(name == "paper")
+        return res, {"fall_rate": falls / n, "worlds": n, "falls": falls, "speed_kmh": 4.0, "zmp_rms_m": 0.01,
+                     "force_rms_n": 10.0}
+
+    monkeypatch.setattr(reproduce, "_run", fake_run)
+    base = config_lib.build({"controller": {"holding.z.k1": 2.0e6}}, {"run.batch": 4})
+    results = reproduce.run("all", base, 4, tmp_path, show_progress=False)
+    assert {name for name, _ in runs} == {"hierarchical", "paper", "spring_damper", "position"}
+    assert all(bool(over) == (name in ("hierarchical", "paper")) for name, over in runs)
+    assert [name for name, _ in runs].count("paper") == 3  # fig10, fig12, table2
+    rows = reproduce.table_rows(results)
+    assert all(r["paper_controller"] for r in rows)
+    assert results["fig10"]["values"]["paper_reduction_pct"] == pytest.approx(40.0)
+    assert "-40.0 %" in results["fig10"]["paper_controller"]
+    assert results["table2"]["values"]["paper_fall_rate"] == 0.25 and results["table2"]["reached"]
+    assert "paper_toe_up_deg" in results["fig12"]["values"]
+    assert reproduce.format_table(results).splitlines()[0].split() == list(reproduce.COLUMNS)
+
+
 def _bad_sweep(tmp_path: Path, csv: str) -> Path:
     d = tmp_path / "sweep"
     d.mkdir()
@@ -215,6 +253,75 @@ def test_envelope_edge_is_the_last_level_passing_with_every_easier_one():
     assert envelope.edge(levels, np.zeros(8, bool))["edge"] is None
     e = envelope.edge(levels, np.ones(8, bool))
     assert e["edge"] == 3.0 and e["first_fail"] is None
+
+
+def test_envelope_sets_and_their_engine_programs():
+    """``paper`` and the baselines run without the stabilizer and the heading hold, the folder's
+    ``hierarchical`` set with them: two programs where such a set is among them, else one."""
+    from bhr6p_jax.control import heading
+    from bhr6p_jax.sim import engine
+
+    base = envelope.parameter_sets(None)
+    assert [(s.label, s.controller) for s in base] == [
+        ("paper", "paper"), ("spring_damper", "spring_damper"), ("position", "position")]
+    sets = envelope.parameter_sets("best (sweep)", "hierarchical", {"holding.z.k1": 2.0e6})
+    assert [s.controller for s in sets] == ["hierarchical", "paper", "spring_damper", "position"]
+    assert sets[0].overrides_dict == {"holding.z.k1": 2.0e6}
+    # The folder's own parameters under ``paper`` are the paper's set; under ``hierarchical``
+    # they are not (the stabilizer walks with them).
+    assert [s.label for s in envelope.parameter_sets("tuned", "paper", {})] == [
+        "tuned = paper", "spring_damper", "position"]
+    assert len(envelope.parameter_sets("tuned", "hierarchical", {})) == 4
+    assert [int(envelope._set_params(s).which) for s in sets] == [0, 0, 1, 2]
+
+    ecfg = engine.EngineConfig(heading=heading.HeadingConfig(gain_per_s=3.0))
+    programs, per_set = envelope.engine_programs(sets, ecfg)
+    assert per_set.tolist() == [0, 1, 1, 1] and programs[0] == ecfg
+    assert programs[1].stabilizer.on is False and not programs[1].heading.on
+    programs, per_set = envelope.engine_programs(base, ecfg)
+    assert per_set.tolist() == [0, 0, 0] and programs[0].stabilizer.on is False
+
+
+def test_envelope_puts_each_program_s_worlds_back_in_place(monkeypatch):
+    """Worlds split over two programs and padded chunks come back in their own order: a stand-in
+    rollout (no physics) reports per world its controller branch, whether its program runs the
+    stabilizer, and its terrain."""
+    import jax.numpy as jnp
+
+    from bhr6p_jax.planning import GaitConfig
+    from bhr6p_jax.sim import engine
+
+    class Out(NamedTuple):
+        fallen: jnp.ndarray
+        diverged: jnp.ndarray
+        which: jnp.ndarray
+        stabilized: jnp.ndarray
+        terrain: jnp.ndarray
+
+    def fake_rollout(mj_model, controller, cfg, model_in_axes=None, step_with_info=None):
+        def rollout(m, plan, params, inits):
+            which = params.which
+            n = which.shape[0]
+            metrics = Out(fallen=which == 2, diverged=jnp.zeros(n, bool), which=which,
+                          stabilized=jnp.full(n, cfg.stabilizer.on),
+                          terrain=jnp.broadcast_to(jnp.mean(m.hfield_data), (n,)))
+            return engine.Rollout(metrics, {"x": jnp.zeros((n, 2))})
+
+        return rollout
+
+    monkeypatch.setattr(engine, "make_rollout", fake_rollout)
+    monkeypatch.setattr(envelope, "_COMPILED", {})  # no stand-in program for later envelopes
+    sets = envelope.parameter_sets("best (sweep)", "hierarchical", {"holding.z.k1": 2.0e6})
+    opts = envelope.Options(levels=2, worlds=1, rounds=2, seconds=0.5, chunk_worlds=3)
+    res = envelope.run(sets, GaitConfig(speed_kmh=4.09), opts, show_progress=False)
+    for r in res.rounds:
+        controllers = np.array([sets[i].controller for i in r.set_idx])
+        assert r.metrics["which"].tolist() == [envelope._BRANCH[c] for c in controllers]
+        assert r.metrics["stabilized"].tolist() == (controllers == "hierarchical").tolist()
+        np.testing.assert_allclose(r.metrics["terrain"], r.hfield_data.mean(axis=1), rtol=1e-6)
+    edges = {(row["set"], row["axis"]): row["edge"] for row in res.table}
+    assert all(edges[("position", a.name)] is None for a in envelope.AXES)
+    assert all(edges[("paper", a.name)] is not None for a in envelope.AXES)
 
 
 def test_pareto_front_and_fall_causes():

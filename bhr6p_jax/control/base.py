@@ -39,8 +39,8 @@ class Obs(NamedTuple):
     weight_n: jnp.ndarray  # () robot weight m g
     time_s: jnp.ndarray  # ()
     # (2,) height of the ground each foot's plan is referred to (the stabilizer's
-    # re-referencing, :mod:`bhr6p_jax.control.stabilizer`); 0 on the flat plan.
-    ground_offset_m: Any = 0.0
+    # re-referencing, :mod:`bhr6p_jax.control.stabilizer`); None: the flat plan.
+    ground_offset_m: Any = None
 
 
 class Controller(NamedTuple):

@@ -28,8 +28,10 @@ the swinging leg, and a proportional law on that swing winds the offsets up
 (on a plane, one of four worlds fell sooner than without the hold).  The
 offsets are clipped to ``+-clamp_rad``.
 
-A :class:`HeadingConfig` with ``gain_per_s = 0`` (the default) is off: the
-rollout then gives its inverse kinematics no yaw offset at all.
+A :class:`HeadingConfig` with ``gain_per_s = 0`` is off: the rollout then gives
+its inverse kinematics no yaw offset at all.  It is on by default for the
+``hierarchical`` controller and off for ``paper`` and the baselines
+(:func:`bhr6p_jax.sim.engine.for_controller`).
 """
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ class HeadingConfig:
     clamp_rad: bound on each foot's yaw offset [rad].
     """
 
-    gain_per_s: float = 0.0
+    gain_per_s: float = 3.0
     filter_s: float = 0.4
     swing_relax_per_s: float = 20.0
     clamp_rad: float = 0.2
@@ -73,6 +75,9 @@ class HeadingConfig:
         if not 0.0 < self.clamp_rad <= 0.5:
             raise ValueError(f"clamp_rad: must be in (0, 0.5], got {self.clamp_rad}")
         return self
+
+
+OFF = HeadingConfig(gain_per_s=0.0)
 
 
 class HeadingState(NamedTuple):

@@ -3,6 +3,10 @@
 ``make(name)`` returns ``(controller, default_params, step_with_info)`` where
 ``step_with_info(params, state, obs, dt_s) -> (adjustment, state, info)`` is the
 same computation as ``controller.step`` plus diagnostics to trace (or ``None``).
+
+``paper`` is the same controller with the same parameters as ``hierarchical``: the two differ
+only in the engine, which runs the loops beyond the paper (``engine.stabilizer``,
+``engine.heading``) for ``hierarchical`` alone (:func:`bhr6p_jax.sim.engine.for_controller`).
 """
 from __future__ import annotations
 
@@ -12,11 +16,13 @@ from bhr6p_jax.control import hierarchy, params as params_lib
 from bhr6p_jax.control.baselines import position_controller
 from bhr6p_jax.control.spring_damper import default_spring_damper_params, spring_damper_controller
 
-NAMES = ("hierarchical", "spring_damper", "position")
+NAMES = ("hierarchical", "paper", "spring_damper", "position")
+HIERARCHY_NAMES = ("hierarchical", "paper")
+"""The names that run the hierarchy: they take its dotted parameter overrides."""
 
 
 def make(name: str):
-    if name == "hierarchical":
+    if name in HIERARCHY_NAMES:
         cfg = hierarchy.HierarchyConfig()
         return (
             hierarchy.hierarchy_controller(cfg),

@@ -17,8 +17,8 @@ tilt are taken from the encoders and the IMU (forward kinematics in the frame
 levelled by the IMU, the other, already standing foot as the height anchor) and
 then held while the foot stands.  A standing foot's reference is its ground
 (height and tilt) instead of the flat plan, so Compliance and the VSA return to
-the ground met; the pelvis height follows the ground under the loaded feet
-(weighted by the planned load shares).  A swinging foot aims at the ground
+the ground met; the pelvis height follows the mean of the two feet's grounds
+(a swinging foot's counted where it is heading).  A swinging foot aims at the ground
 predicted by the plane of the standing foot (its height and tilt extended to
 the planned footfall), rising to it early when it is higher and descending
 late when it is lower; if it finds no ground at the end of its swing it keeps
@@ -338,9 +338,10 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         tilt_target = ground_tilt[other]
         tilt_ref = jnp.where(now[:, None], ground_tilt,
                              liftoff_tilt + (tilt_target - liftoff_tilt) * swing_blend(jnp.clip(phase / 0.8, 0.0, 1.0))[:, None])
-        f_des = jnp.maximum(obs.wrench_des[:, 0].astype(dtype), 0.0)
-        share = f_des / jnp.maximum(jnp.sum(f_des), 1e-6)
-        pelvis_z = jnp.sum(share * base)
+        # The pelvis rides at the mean of the two feet's grounds, the swinging foot's counted
+        # where it is heading: stepping down, the pelvis is already lower when the foot lands,
+        # so the landing leg need not reach; stepping up, neither leg takes the whole rise.
+        pelvis_z = jnp.mean(base)
         w_target = 1.0 - contact if tcfg.swing_imu else jnp.zeros_like(contact)
         w_imu = state.swing_imu_weight + (1.0 - math.exp(-dt_s / 0.02)) * (w_target - state.swing_imu_weight)
     else:

@@ -311,7 +311,10 @@ def vsa_controller(cfg: VsaConfig = VsaConfig()) -> Controller:
     def step(params: VsaParams, state: VsaState, obs: Obs, dt_s):
         h_min = nadir_heights(obs.body_quat, obs.joint_pos_rad, cfg.zeropoint)
         # The planned sole heights above the ground each plan is referred to (0 on the flat plan).
-        h_plan = (obs.ankle_height_planned_m + obs.ground_offset_m).astype(h_min.dtype)
+        h_plan = obs.ankle_height_planned_m
+        if obs.ground_offset_m is not None:
+            h_plan = h_plan + obs.ground_offset_m
+        h_plan = h_plan.astype(h_min.dtype)
         err = (h_plan - h_plan[::-1]) - h_min
         dz, x = vsa_filter_step(params, state.x, err.astype(state.x.dtype), dt_s)
         limit = jnp.asarray(params.clamp_z_m).astype(dz.dtype)

@@ -12,14 +12,19 @@ Five difficulty axes, each a sequence of worlds that grows harder with one numbe
 * ``speed_kmh``: flat ground at this commanded speed.
 
 Terrain axes are walked at the nominal speed (the folder's).  Every world of every parameter
-set and axis is a world of *one* compiled program, run in chunks of ``chunk_worlds``: the
-terrain is one heightfield whose data differ per world (stairs and plates are the courses of
-:mod:`bhr6p_jax.terrain.course` sampled on a 2 cm grid, rough ground the waves of
-:mod:`bhr6p_jax.terrain.rough`), the walking speed enters through a per-world plan, and the
-controller is a per-world choice between the hierarchy (whose parameters are per world too, so
-the chosen and the paper's parameters share it), the single spring-damper and position
-control.  Worlds that share an axis, a level and a replicate see the same terrain and the same
-initial perturbation whatever their parameter set (common random numbers).
+set and axis is a world of one compiled program per engine setting, run in chunks of
+``chunk_worlds``: the terrain is one heightfield whose data differ per world (stairs and plates
+are the courses of :mod:`bhr6p_jax.terrain.course` sampled on a 2 cm grid, rough ground the
+waves of :mod:`bhr6p_jax.terrain.rough`), the walking speed enters through a per-world plan, and
+the controller is a per-world choice between the hierarchy (whose parameters are per world too,
+so the chosen and the paper's parameters share it), the single spring-damper and position
+control.  The engine's loops beyond the paper (``engine.stabilizer``, ``engine.heading``) are
+compiled in or out, and they belong to ``hierarchical`` alone
+(:func:`bhr6p_jax.sim.engine.for_controller`): the sets of ``hierarchical`` run in a program with
+them, those of ``paper`` and the baselines in one without, so that no baseline and no ``paper``
+world walks with the stabilizer.  Worlds that share an axis, a level and a replicate see the
+same terrain and the same initial perturbation whatever their parameter set (common random
+numbers).
 
 **Search.**  Round 1 tests ``levels`` evenly spaced levels from the axis's easiest to its
 hardest, ``worlds`` worlds each.  A level *passes* when at least :data:`SUCCESS_RATE` of its
@@ -68,7 +73,11 @@ ROUGH = {"kind": "rough", "wavelength_m": [0.4, 0.8], "start_x_m": [0.5, 0.8], "
 LENGTH_MARGIN_M = 3.0
 """Heightfield length beyond the distance walked at the fastest speed."""
 
-CONTROLLERS = ("hierarchical", "spring_damper", "position")
+CONTROLLERS = ("hierarchical", "paper", "spring_damper", "position")
+BRANCHES = ("hierarchy", "spring_damper", "position")
+"""What :func:`select_controller` computes per world.  ``hierarchical`` and ``paper`` are the same
+controller (they differ by the engine's settings, hence by program), so they share a branch."""
+_BRANCH = {name: BRANCHES.index("hierarchy" if name in ("hierarchical", "paper") else name) for name in CONTROLLERS}
 
 
 @dataclass(frozen=True)
@@ -82,9 +91,9 @@ class Options:
     # after the first landing on them, which a 3 s walk never reached.
     seconds: float = 8.0
     seed: int = 0
-    # Worlds per compiled batch (one program for every chunk and round).  On a 2-core CPU one
-    # batch of 160 worlds of this program never finished (XLA's runtime threads all waiting);
-    # chunks of 40 and 80 ran.
+    # Worlds per compiled batch (one program per engine setting for every chunk and round).  On a
+    # 2-core CPU one batch of 160 worlds of this program never finished (XLA's runtime threads all
+    # waiting); chunks of 40 and 80 ran.
     chunk_worlds: int = 40
 
     def validate(self):
@@ -100,7 +109,8 @@ class Options:
 
 @dataclass(frozen=True)
 class ParamSet:
-    """A labelled controller with its parameter overrides (dotted names; hierarchy only)."""
+    """A labelled controller (one of :data:`CONTROLLERS`) with its parameter overrides (dotted
+    names; ``hierarchical`` and ``paper`` only)."""
 
     label: str
     controller: str
@@ -117,15 +127,21 @@ def _frozen(overrides: Mapping[str, Any]) -> tuple:
 
 def parameter_sets(chosen_label: str | None, controller: str = "hierarchical",
                    overrides: Mapping[str, Any] | None = None) -> list[ParamSet]:
-    """The chosen parameters first (if any), then the paper's, ``spring_damper`` and ``position``.
+    """The chosen parameters first (if any), then ``paper`` (the paper's hierarchy and parameters,
+    without the stabilizer and the heading hold), ``spring_damper`` and ``position``.
 
     A chosen set equal to one of the others is not repeated: that one takes the chosen label.
+    The chosen ``hierarchical`` with the paper's parameters is not ``paper``: it walks with the
+    engine's loops beyond the paper.
     """
-    sets = [ParamSet("paper", "hierarchical"), ParamSet("spring_damper", "spring_damper"),
+    from bhr6p_jax.control import registry
+
+    sets = [ParamSet("paper", "paper"), ParamSet("spring_damper", "spring_damper"),
             ParamSet("position", "position")]
     if chosen_label is None:
         return sets
-    chosen = ParamSet(chosen_label, controller, _frozen(overrides or {}) if controller == "hierarchical" else ())
+    tunable = controller in registry.HIERARCHY_NAMES
+    chosen = ParamSet(chosen_label, controller, _frozen(overrides or {}) if tunable else ())
     for i, s in enumerate(sets):
         if (s.controller, s.overrides) == (chosen.controller, chosen.overrides):
             sets[i] = dataclasses.replace(s, label=f"{chosen_label} = {s.label}")
@@ -137,7 +153,7 @@ def parameter_sets(chosen_label: str | None, controller: str = "hierarchical",
 
 
 class SelectParams(NamedTuple):
-    """Per world: which controller runs (index into :data:`CONTROLLERS`) and the parameters."""
+    """Per world: which controller runs (index into :data:`BRANCHES`) and the parameters."""
 
     which: Any
     hierarchical: Any
@@ -188,7 +204,7 @@ def _set_params(s: ParamSet):
     import jax
 
     to_np = lambda t: jax.tree.map(lambda x: np.asarray(x, np.float32), t)
-    return SelectParams(np.int32(CONTROLLERS.index(s.controller)), to_np(hier_p), to_np(sd_p))
+    return SelectParams(np.int32(_BRANCH[s.controller]), to_np(hier_p), to_np(sd_p))
 
 
 # -- the terrain of the envelope --------------------------------------------------------------
@@ -404,12 +420,29 @@ def _next_levels(axis: Axis, found: dict, n_levels: int) -> np.ndarray:
 _COMPILED: dict = {}
 
 
+def engine_programs(sets: list[ParamSet], ecfg) -> tuple[list, np.ndarray]:
+    """The distinct engine configs that ``sets`` run with (in the order of the sets) and, per
+    set, the index of its own.
+
+    The engine's loops beyond the paper are static (compiled in or out) and belong to
+    ``hierarchical`` alone (:func:`bhr6p_jax.sim.engine.for_controller`), so the sets that run
+    them and those that do not need a compiled program each: one or two.
+    """
+    from bhr6p_jax.sim import engine
+
+    per_set = [engine.for_controller(ecfg, s.controller) for s in sets]
+    programs = list(dict.fromkeys(per_set))
+    return programs, np.array([programs.index(e) for e in per_set])
+
+
 def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress: bool = True,
-        heading=None) -> EnvelopeResult:
+        heading=None, stabilizer=None) -> EnvelopeResult:
     """Search every axis for every parameter set (see the module docstring).
 
-    ``heading``: the :class:`~bhr6p_jax.control.heading.HeadingConfig` of every world
-    (``None``: off, the default of a rollout).
+    ``heading`` and ``stabilizer``: the :class:`~bhr6p_jax.control.heading.HeadingConfig` and
+    :class:`~bhr6p_jax.control.stabilizer.StabilizerConfig` of the worlds of ``hierarchical``
+    (``None``: a rollout's defaults, those of :class:`~bhr6p_jax.sim.engine.EngineConfig`); the
+    other controllers run without either, as a rollout of theirs does.
     """
     import jax
     import jax.numpy as jnp
@@ -429,7 +462,11 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
     ecfg = engine.EngineConfig(control_dt_s=gait.control_dt_s, walk_start_s=runner.walk_start_s(gait),
                                trace_every=runner.DEFAULT_TRACE_EVERY)
     if heading is not None:
-        ecfg = dataclasses.replace(ecfg, heading=heading).validate()
+        ecfg = dataclasses.replace(ecfg, heading=heading)
+    if stabilizer is not None:
+        ecfg = dataclasses.replace(ecfg, stabilizer=stabilizer)
+    ecfg.validate()
+    programs, set_program = engine_programs(sets, ecfg)
     controller, step_info = select_controller()
     mjx_model = mjx.put_model(t.model)
     in_axes = jax.tree.map(lambda _: None, mjx_model).tree_replace({"hfield_data": 0})
@@ -441,8 +478,11 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
             plans[speed] = (jax.tree.map(np.asarray, p), np.asarray(engine.initial_qpos(t.model, p)))
         return plans[speed]
 
-    chunk = options.chunk_worlds
-    cache_key = (chunk, options.seconds, dataclasses.replace(gait, speed_kmh=0.0), t.length_m)
+    cache_key = (options.seconds, dataclasses.replace(gait, speed_kmh=0.0), t.length_m)
+    # A program with fewer worlds than a chunk runs them in one chunk of their number (every
+    # round has as many worlds per set), not padded to ``chunk_worlds``.
+    chunk_of = [min(options.chunk_worlds, int(np.sum(set_program == pi)) * len(AXES) * per_round)
+                for pi in range(len(programs))]
     levels = {(si, ai): np.linspace(a.easy, a.hard, options.levels) for si in range(len(sets))
               for ai, a in enumerate(AXES)}
     base_key = jax.random.fold_in(jax.random.PRNGKey(options.seed), 7)
@@ -477,28 +517,43 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
         params = jax.tree.map(lambda *x: np.stack(x)[set_idx][:, None], *set_params)
         world_args = (data[:, None], plan_b, params, inits)
 
-        def chunk_args(lo):
-            # The last chunk is padded with its last world: every chunk has the compiled shape.
-            take = np.minimum(np.arange(lo, lo + chunk), n_worlds - 1)
+        # Each program's worlds, in chunks; the last chunk is padded with its last world, so that
+        # every chunk has the compiled shape.
+        world_program = set_program[set_idx]
+        chunks = []  # (program, the worlds of the chunk, padded)
+        for pi, chunk in enumerate(chunk_of):
+            idx = np.nonzero(world_program == pi)[0]
+            chunks += [(pi, idx[np.minimum(np.arange(lo, lo + chunk), idx.size - 1)])
+                       for lo in range(0, idx.size, chunk)]
+
+        def chunk_args(take):
             d, plan_c, params_c, inits_c = jax.tree.map(lambda x: np.asarray(x)[take], world_args)
             return mjx_model.tree_replace({"hfield_data": jnp.asarray(d)}), plan_c, params_c, inits_c
 
-        if cache_key not in _COMPILED:
-            inner = engine.make_rollout(t.model, controller, ecfg, model_in_axes=in_axes, step_with_info=step_info)
+        for pi, pcfg in enumerate(programs):
+            chunk = chunk_of[pi]
+            if (cache_key, chunk, pcfg) in _COMPILED:
+                continue
+            inner = engine.make_rollout(t.model, controller, pcfg, model_in_axes=in_axes, step_with_info=step_info)
             outer = jax.jit(jax.vmap(inner, in_axes=(in_axes, 0, 0, 0)))
-            with progress.phase(f"compiling the envelope's rollout ({chunk} worlds x {options.seconds:g} s)",
-                                show_progress) as c:
-                _COMPILED[cache_key] = outer.lower(*chunk_args(0)).compile()
+            what = "with" if pcfg.stabilizer.on else "without"
+            first = next(take for p_, take in chunks if p_ == pi)
+            with progress.phase(f"compiling the envelope's rollout ({chunk} worlds x {options.seconds:g} s, "
+                                f"{what} the stabilizer)", show_progress) as c:
+                _COMPILED[(cache_key, chunk, pcfg)] = outer.lower(*chunk_args(first)).compile()
             compile_s += c["seconds"]
-        outs = []
+        outs, order = [], []
         with progress.phase(f"envelope round {r + 1} of {options.rounds} ({n_worlds} worlds in "
-                            f"{-(-n_worlds // chunk)} chunks)", show_progress) as c:
-            for lo in range(0, n_worlds, chunk):
-                out = jax.block_until_ready(_COMPILED[cache_key](*chunk_args(lo)))
-                outs.append(jax.tree.map(lambda x: np.asarray(x)[:, 0], out))
+                            f"{len(chunks)} chunks)", show_progress) as c:
+            for pi, take in chunks:
+                out = jax.block_until_ready(_COMPILED[(cache_key, chunk_of[pi], programs[pi])](*chunk_args(take)))
+                keep = np.concatenate([[True], take[1:] != take[:-1]])  # not the padding
+                outs.append(jax.tree.map(lambda x: np.asarray(x)[keep, 0], out))
+                order.append(take[keep])
         run_s += c["seconds"]
-        metrics = {k: np.concatenate([o.metrics._asdict()[k] for o in outs])[:n_worlds] for k in outs[0].metrics._fields}
-        traces = {k: np.concatenate([o.traces[k] for o in outs])[:n_worlds] for k in outs[0].traces}
+        back = np.argsort(np.concatenate(order))  # the chunks' worlds back in world order
+        metrics = {k: np.concatenate([o.metrics._asdict()[k] for o in outs])[back] for k in outs[0].metrics._fields}
+        traces = {k: np.concatenate([o.traces[k] for o in outs])[back] for k in outs[0].traces}
         rounds.append(Round(set_idx, axis_idx, level, metrics, traces, data))
         if r + 1 < options.rounds:
             for (si, ai) in levels:

@@ -38,10 +38,12 @@ def fig9(result: dict, path: Path):
 def fig10(result: dict, path: Path):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    for name, style in (("hierarchical", "-"), ("spring_damper", "--"), ("position", ":")):
+    styles = (("hierarchical", "-"), ("paper", "-."), ("spring_damper", "--"), ("position", ":"))
+    for name, style in styles:
         res = result["results"][name]
         tr = res.traces
-        w = int(np.argmax(res.metrics["impact_peak_n"])) if name != "hierarchical" else 0
+        # The hierarchy's first world (a typical landing), each baseline's hardest.
+        w = int(np.argmax(res.metrics["impact_peak_n"])) if name not in ("hierarchical", "paper") else 0
         fz = tr["wrench"][w, :, :, 0].max(axis=-1)
         ax.plot(tr["time_s"][w], fz, style, label=f"{name} (world {w})")
     ax.set_xlabel("time [s]")

@@ -209,11 +209,12 @@ class _Report:
     def reproduce_summary(self):
         results = self.f.files["results.json"]
         self.page.h2("Reproduced experiments")
-        self.page.table(("experiment", "paper", "ours", "baseline", "reached"),
-                        [(k, v.get("paper"), v.get("ours"), v.get("baseline"), v.get("reached"))
-                         for k, v in results.items()])
+        # ``paper_controller``: the ``paper`` controller's numbers (absent from older folders).
+        cols = ("paper", "ours", "paper_controller", "baseline")
+        self.page.table(("experiment", "paper", "ours (hierarchical)", "paper controller", "baseline", "reached"),
+                        [(k, *(v.get(c) for c in cols), v.get("reached")) for k, v in results.items()])
         self.after_envelope.append(self._reproduce_figures)
-        self.data["summary"] = {k: {x: v.get(x) for x in ("paper", "ours", "baseline", "unit", "reached", "values")}
+        self.data["summary"] = {k: {x: v.get(x) for x in (*cols, "unit", "reached", "values")}
                                 for k, v in results.items()}
         self.folder_impacts, self.folder_falls = {}, None
 
@@ -228,6 +229,7 @@ class _Report:
 
     def envelope(self):
         from bhr6p_jax.report import plots
+        from bhr6p_jax.sim import engine
 
         self.env = None
         self.page.h2("Robustness envelope")
@@ -240,9 +242,11 @@ class _Report:
         opt = self.opts.search
         gait = f.gait
         heading = f.config.engine.heading if f.config is not None else None
-        res = envelope_lib.run(sets, gait, opt, show_progress=self.show, heading=heading)
+        stabilizer = f.config.engine.stabilizer if f.config is not None else None
+        res = envelope_lib.run(sets, gait, opt, show_progress=self.show, heading=heading, stabilizer=stabilizer)
         self.env = res
         labels = [s.label for s in sets]
+        stabilized = [s.label for s in sets if s.controller in engine.STABILIZED_CONTROLLERS]
         path = self.png("envelope")
         plots.envelope(res.table, res.axes, labels, path, envelope_lib.SUCCESS_RATE)
         self.page.p(
@@ -250,8 +254,7 @@ class _Report:
             f"levels x {opt.worlds} world(s), {opt.seconds:g} s each, terrain axes at {res.nominal_speed_kmh:g} km/h. "
             f"A level passes with >= {envelope_lib.SUCCESS_RATE:.0%} of its worlds standing"
             + (" (with fewer than 20 worlds per level: all of them)." if opt.worlds * opt.rounds < 20 else ".")
-            + (f" Every world walks with the folder's heading hold ({heading.gain_per_s:g} per second)."
-               if heading is not None and heading.on else ""))
+            + _loops_text(stabilized, stabilizer, heading))
         self.page.image(path, "robustness envelope",
                         "Success rate (neither fallen nor diverged) against difficulty; dashed: the envelope's edge. "
                         "The curves are offset slightly in y so that coinciding ones stay visible.")
@@ -267,6 +270,8 @@ class _Report:
             "success_rate": envelope_lib.SUCCESS_RATE,
             "options": dataclasses.asdict(opt),
             "heading": dataclasses.asdict(heading) if heading is not None else None,
+            "stabilizer": dataclasses.asdict(stabilizer) if stabilizer is not None else None,
+            "stabilized_sets": stabilized,
             "nominal_speed_kmh": res.nominal_speed_kmh,
             "sets": [{"label": s.label, "controller": s.controller, "overrides": s.overrides_dict} for s in sets],
             "axes": [dataclasses.asdict(a) for a in res.axes],
@@ -465,6 +470,25 @@ def _g(d: dict | None, key: str):
 def _is_log(params: dict, column: str) -> bool:
     item = params.get(column, params.get(column.split("[")[0]))
     return isinstance(item, dict) and item.get("scale") == "log"
+
+
+def _loops_text(stabilized: list[str], stabilizer, heading) -> str:
+    """Which sets walk with the engine's loops beyond the paper, which run for ``hierarchical``
+    alone (``engine.for_controller``); ``None`` configs are a rollout's defaults."""
+    from bhr6p_jax.sim import engine
+
+    default = engine.EngineConfig()
+    stabilizer = default.stabilizer if stabilizer is None else stabilizer
+    heading = default.heading if heading is None else heading
+    loops = []
+    if stabilizer.on:
+        loops.append("stabilizer (engine.stabilizer)")
+    if heading.on:
+        loops.append(f"heading hold ({heading.gain_per_s:g} per second)")
+    if not stabilized or not loops:
+        return " No set walks with the stabilizer or the heading hold."
+    return (f" With the folder's {' and '.join(loops)}: {', '.join(stabilized)}; the other sets walk without "
+            "(the paper's hierarchy and the baselines as printed).")
 
 
 def _edge_text(row: dict, axis) -> str:

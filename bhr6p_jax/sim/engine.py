@@ -86,7 +86,7 @@ def for_controller(cfg: EngineConfig, name: str) -> EngineConfig:
     beyond the paper) stay only for :data:`STABILIZED_CONTROLLERS`."""
     if name in STABILIZED_CONTROLLERS:
         return cfg
-    return dataclasses.replace(cfg, stabilizer=stabilizer_lib.OFF, heading=heading_lib.HeadingConfig())
+    return dataclasses.replace(cfg, stabilizer=stabilizer_lib.OFF, heading=heading_lib.OFF)
 
 
 class WorldInit(NamedTuple):

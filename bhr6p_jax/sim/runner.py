@@ -67,10 +67,10 @@ def controller_and_params(name: str, overrides: dict[str, Any]):
 
     controller, params, info_fn = registry.make(name)
     if overrides:
-        if name != "hierarchical":
+        if name not in registry.HIERARCHY_NAMES:
             raise ConfigError(
-                f"controller parameters ({next(iter(overrides))}, ...) belong to the hierarchical "
-                f"controller, not to '{name}'"
+                f"controller parameters ({next(iter(overrides))}, ...) belong to the hierarchy "
+                f"({' or '.join(registry.HIERARCHY_NAMES)}), not to '{name}'"
             )
         params = params_lib.replace_dotted(params, overrides)
     return controller, params, info_fn

@@ -14,7 +14,7 @@ A sweep file is YAML::
     seed: 0
     terrain: flat                    # a name or a file, as `bhr6p rollout --terrain`
     speed_kmh: 4.09
-    controller: hierarchical
+    controller: hierarchical         # hierarchical | paper (the same parameters) | spring_damper | position
     objective: {impact_p95_weight: 1.0, fall_rate_weight: 10.0, max_fall_rate: 0.25}
     chunk_worlds: 8                  # worlds per device batch
     out: results/sweep/NAME
