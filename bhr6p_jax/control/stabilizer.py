@@ -208,6 +208,7 @@ class StabilizerState(NamedTuple):
     ground_tilt_rad: jnp.ndarray  # (2, 2) [pitch, roll] of that ground (latched)
     liftoff_tilt_rad: jnp.ndarray  # (2, 2) the foot's tilt reference when it lifted off
     seek_m: jnp.ndarray  # (2,) touchdown seeking below the predicted ground (<= 0)
+    base_m: jnp.ndarray  # (2,) the ground height each foot's reference was referred to last
     swing_imu_weight: jnp.ndarray  # (2,) weight of the trunk attitude in each leg's IK
     com_error_m: jnp.ndarray  # (2,) last CoM error
     com_rate_m_s: jnp.ndarray  # (2,) its low-passed rate
@@ -218,7 +219,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
     z2, z22 = jnp.zeros((N_LEGS,), dtype), jnp.zeros((N_LEGS, 2), dtype)
     return StabilizerState(
         contact=jnp.ones((N_LEGS,), dtype), contact_s=jnp.ones((N_LEGS,), dtype),
-        ground_z_m=z2, ground_tilt_rad=z22, liftoff_tilt_rad=z22, seek_m=z2,
+        ground_z_m=z2, ground_tilt_rad=z22, liftoff_tilt_rad=z22, seek_m=z2, base_m=z2,
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
         force_difference_m=jnp.zeros((), dtype),
     )
@@ -330,8 +331,10 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         s_up = swing_blend(jnp.clip(phase / 0.3, 0.0, 1.0))
         s_down = swing_blend(jnp.clip((phase - 0.6) / 0.35, 0.0, 1.0))
         blend = jnp.where(target > ground_z, s_up, s_down)
-        blend = jnp.where(support > 0.5, 1.0, blend)  # past the footfall: at the target
         swing_base = ground_z + (target - ground_z) * blend
+        # Off the ground where the plan has the foot down (past the footfall, or a standing
+        # foot unloaded for a moment): the last reference holds; only a planned swing aims anew.
+        swing_base = jnp.where(support > 0.5, state.base_m, swing_base)
         base = jnp.where(now, ground_z, swing_base)
         # A foot on the ground drops what is left of its planned lift.
         ankle_offset = jnp.where(now, ground_z - lift_h, swing_base + seek)
@@ -398,7 +401,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     )
     new_state = StabilizerState(
         contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
-        liftoff_tilt_rad=liftoff_tilt, seek_m=seek, swing_imu_weight=w_imu,
+        liftoff_tilt_rad=liftoff_tilt, seek_m=seek, base_m=base, swing_imu_weight=w_imu,
         com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff,
     )
     return corr, new_state
