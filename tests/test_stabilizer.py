@@ -1,0 +1,154 @@
+"""The walking stabilizer (bhr6p_jax.control.stabilizer): its kinematics against forward
+kinematics, the sign of each loop, the ground it latches, and its configuration."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bhr6p_jax import config as config_lib
+from bhr6p_jax.control import stabilizer as st
+from bhr6p_jax.control.base import Obs
+from bhr6p_jax.planning import GaitConfig, make_plan
+from bhr6p_jax.robot import constants as rc
+from bhr6p_jax.robot import kinematics as kin
+from bhr6p_jax.sim import engine
+
+DT_S = 0.004
+FK_TOL_M = 2e-5  # float32 IK -> FK round trip of a sole height
+TILT_TOL_RAD = 2e-4  # float32 round trip of a foot tilt
+LATCH_TOL_M = 1e-3  # the latched ground after the latch window (its low-pass has settled to this)
+
+GAIT = GaitConfig(speed_kmh=4.09)
+PLAN = make_plan(GAIT, 1.0)
+
+
+def _quat_pitch(pitch_rad):
+    return jnp.array([math.cos(pitch_rad / 2), 0.0, math.sin(pitch_rad / 2), 0.0], jnp.float32)
+
+
+def _plan_at(k):
+    return jax.tree.map(lambda a: a[k], PLAN)
+
+
+def _obs(plan_t, joint_pos, fz, quat=None, wrench_des=None):
+    wrench = jnp.zeros((2, 3)).at[:, 0].set(jnp.asarray(fz, jnp.float32))
+    return Obs(
+        wrench=wrench, wrench_des=plan_t.wrench_des if wrench_des is None else wrench_des,
+        ankle_height_planned_m=plan_t.ankle_height_m, ankle_pos_planned_m=plan_t.ankle_pos_m,
+        support_planned=plan_t.support, body_quat=_quat_pitch(0.0) if quat is None else quat,
+        gyro_rad_s=jnp.zeros(3), joint_pos_rad=joint_pos, weight_n=jnp.asarray(rc.ROBOT_WEIGHT_N),
+        time_s=plan_t.time_s)
+
+
+def _joints(plan_t, dz_m=(0.0, 0.0), pitch_rad=(0.0, 0.0)):
+    """Encoders of the plan's pose with each ankle raised by dz and its foot pitched."""
+    ankle = plan_t.ankle_pos_m.at[:, 2].add(jnp.asarray(dz_m, jnp.float32))
+    adj = jnp.zeros((2, 3)).at[:, 1].set(jnp.asarray(pitch_rad, jnp.float32))
+    return engine.joint_references(plan_t.pelvis_pos_m, ankle, adj)
+
+
+def test_levelled_kinematics_against_forward_kinematics():
+    plan_t = _plan_at(0)
+    q = _joints(plan_t, dz_m=(0.03, 0.0), pitch_rad=(0.05, -0.02))
+    ankle, sole, tilt, trunk = st.levelled_kinematics(_quat_pitch(0.0), q)
+    # Sole heights: the left ankle is 3 cm higher; its sole sits 0.112 m below along the foot's z.
+    assert abs(float(sole[0, 2] - sole[1, 2]) - (0.03 + rc.ANKLE_TO_SOLE_M * (1 - math.cos(0.05))
+                                                 - rc.ANKLE_TO_SOLE_M * (1 - math.cos(0.02)))) < FK_TOL_M
+    np.testing.assert_allclose(np.asarray(tilt[:, 0]), [0.05, -0.02], atol=TILT_TOL_RAD)
+    np.testing.assert_allclose(np.asarray(trunk), [0.0, 0.0], atol=TILT_TOL_RAD)
+    # A trunk pitched by the IMU pitches every foot with it in the levelled frame.
+    _, _, tilt_p, trunk_p = st.levelled_kinematics(_quat_pitch(0.1), q)
+    np.testing.assert_allclose(np.asarray(tilt_p[:, 0]), [0.15, 0.08], atol=TILT_TOL_RAD)
+    assert abs(float(trunk_p[0]) - 0.1) < TILT_TOL_RAD
+
+
+def test_ground_plane_signs():
+    # A toe-up foot (negative pitch) stands on ground that rises ahead; a positive roll raises +y.
+    assert float(st._ground_height_at(0.0, jnp.array([-0.1, 0.0]), 0.4, 0.0)) > 0.0
+    assert abs(float(st._ground_height_at(0.0, jnp.array([-0.1, 0.0]), 0.4, 0.0)) - 0.4 * math.tan(0.1)) < 1e-6
+    assert float(st._ground_height_at(0.0, jnp.array([0.0, 0.1]), 0.0, 0.15)) > 0.0
+
+
+def _first(cond):
+    return int(np.argmax(np.asarray(cond)))
+
+
+def test_a_higher_touchdown_is_latched_and_the_pelvis_follows():
+    """The right foot lands 4 cm higher on a 3 deg toe-up plate: its ground is the one measured."""
+    cfg = st.StabilizerConfig()
+    step = jax.jit(lambda s, o, p: st.stabilizer_step(cfg, s, o, p, DT_S))
+    k_td = _first((PLAN.support[:, 1] > 0.5) & (PLAN.time_s > GAIT.stand_s + 0.1)
+                  & (jnp.roll(PLAN.support[:, 1], 1) < 0.5))
+    state = st.stabilizer_init()._replace(contact=jnp.array([1.0, 0.0]), contact_s=jnp.array([1.0, 0.0]))
+    for k in range(k_td, k_td + int(0.12 / DT_S)):
+        plan_t = _plan_at(k)
+        q = _joints(plan_t, dz_m=(0.0, 0.04), pitch_rad=(0.0, -math.radians(3.0)))
+        corr, state = step(state, _obs(plan_t, q, fz=(300.0, 300.0)), plan_t)
+    sole_rise = 0.04 + rc.ANKLE_TO_SOLE_M * (1 - math.cos(math.radians(3.0)))
+    assert abs(float(state.ground_z_m[1]) - sole_rise) < LATCH_TOL_M
+    assert abs(float(state.ground_z_m[0])) < LATCH_TOL_M
+    assert abs(float(state.ground_tilt_rad[1, 0]) + math.radians(3.0)) < 1e-3
+    # The standing foot's reference is its ground; the pelvis rides at the mean of both.
+    np.testing.assert_allclose(np.asarray(corr.ground_offset_m), np.asarray(state.ground_z_m), atol=1e-6)
+    assert abs(float(corr.pelvis_offset_m[2]) - float(jnp.mean(state.ground_z_m))) < 1e-6
+    # Once latched, the ground holds for the rest of the stance whatever the encoders read.
+    plan_t = _plan_at(k_td + 40)
+    _, held = step(state, _obs(plan_t, _joints(plan_t), fz=(300.0, 300.0)), plan_t)
+    assert float(held.ground_z_m[1]) == pytest.approx(float(state.ground_z_m[1]))
+
+
+def test_force_difference_shortens_the_overloaded_leg():
+    cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), dcm=st.DcmConfig(on=False))
+    k = _first((PLAN.support.min(-1) > 0.5) & (PLAN.time_s > 0.1))
+    plan_t = _plan_at(k)
+    des = jnp.zeros((2, 3)).at[:, 0].set(220.0)
+    corr, state = st.stabilizer_step(cfg, st.stabilizer_init(), _obs(plan_t, _joints(plan_t), (320.0, 120.0),
+                                                                     wrench_des=des), plan_t, DT_S)
+    expected = DT_S * 200.0 / cfg.force_difference.damping_n_s_m
+    assert float(state.force_difference_m) == pytest.approx(expected, rel=1e-4)
+    assert float(corr.ankle_offset_m[0]) == pytest.approx(0.5 * expected, rel=1e-4)  # left up
+    assert float(corr.ankle_offset_m[1]) == pytest.approx(-0.5 * expected, rel=1e-4)
+
+
+def test_capture_point_moves_the_desired_zmp_toward_the_error():
+    """A pelvis 2 cm ahead of its plan over the stance foot moves the desired ZMP forward by gain * e."""
+    cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), force_difference=st.ForceDifferenceConfig(on=False))
+    k = _first((PLAN.support[:, 1] < 0.5) & (PLAN.time_s > GAIT.stand_s))
+    plan_t = _plan_at(k)
+    q = engine.joint_references(plan_t.pelvis_pos_m + jnp.array([0.02, 0.0, 0.0]), plan_t.ankle_pos_m, jnp.zeros((2, 3)))
+    state = st.stabilizer_init()._replace(com_error_m=jnp.array([0.02, 0.0]))  # at rest: no rate
+    corr, _ = st.stabilizer_step(cfg, state, _obs(plan_t, q, (441.0, 0.0)), plan_t, DT_S)
+    assert float(corr.zmp_shift_m[0]) == pytest.approx(cfg.dcm.gain * 0.02, abs=2e-4)
+    assert abs(float(corr.zmp_shift_m[1])) < 2e-4
+    # Left alone on the ground: a ZMP further ahead is a more negative pitch torque on that foot.
+    d_tau = float(corr.wrench_des[0, 1] - plan_t.wrench_des[0, 1])
+    assert d_tau == pytest.approx(-float(corr.zmp_shift_m[0]) * float(plan_t.wrench_des[0, 0]), rel=1e-3)
+
+
+def test_off_changes_nothing():
+    plan_t = _plan_at(10)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
+    corr, state = st.stabilizer_step(st.OFF, st.stabilizer_init(), obs, plan_t, DT_S)
+    np.testing.assert_array_equal(np.asarray(corr.wrench_des), np.asarray(obs.wrench_des))
+    for leaf in (corr.ankle_offset_m, corr.foot_tilt_rad, corr.pelvis_offset_m, corr.ik_tilt_rad):
+        assert not np.any(np.asarray(leaf))
+
+
+@pytest.mark.parametrize("key,value,needle", [
+    ("dcm.gain", -1.0, "engine.stabilizer.dcm: gain: must lie in [0, 20]"),
+    ("terrain.release_force_n", 500.0, "engine.stabilizer.terrain: release_force_n"),
+    ("force_difference.relax_s", 0.0, "engine.stabilizer.force_difference: relax_s"),
+])
+def test_bad_settings_are_one_line_errors(key, value, needle):
+    section, name = key.split(".")
+    with pytest.raises(config_lib.ConfigError) as err:
+        config_lib.build({"engine": {"stabilizer": {section: {name: value}}}})
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_unknown_stabilizer_key_names_the_known_ones():
+    with pytest.raises(config_lib.ConfigError) as err:
+        config_lib.build({"engine": {"stabilizer": {"dcm": {"gian": 1.0}}}})
+    assert "engine.stabilizer.dcm.gian" in str(err.value) and "gain" in str(err.value)
