@@ -1,0 +1,124 @@
+"""The blind-walking ladder: fall rates and tracking of a controller on each rung's terrain.
+
+Each rung is a terrain (a named course or a file) walked at a speed by ``--batch`` worlds for
+``--seconds`` from ``--seed`` (seeds 50000 and up were never used to develop the controllers).
+Prints one JSON line per rung and controller: falls with their Wilson 95 % interval, impact peak
+median and p95 (N and body weights), ZMP tracking RMS (median over worlds), sideways drift (max),
+mean speed, compile and run time; then a JSON list of all lines.
+
+    python benchmarks/ladder.py --batch 1024 --seconds 10
+    python benchmarks/ladder.py --rungs flat waves_3mm --controllers hierarchical paper --batch 64
+
+Rung names: ``flat`` (4.09 km/h), ``speeds`` (flat ground at 0.5 ... 4.5 km/h), and any terrain
+name or file that ``bhr6p rollout --terrain`` takes (``waves_3mm``, ``slope_up_2_5deg``,
+``slope_up_5deg``, ``slope_down_5deg``, ``slope``, ``step_up``, ``step_down``, ``fig10``,
+``mixed``).  ``--engine KEY=VALUE`` sets an ``engine`` key (dotted, e.g.
+``stabilizer.dcm.on=false``) for every rung: the ablations.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+import bhr6p_jax  # noqa: F401  (compilation cache, quiet MJX import)
+from bhr6p_jax import config as config_lib
+from bhr6p_jax.sim import runner
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_RUNGS = ("flat", "speeds", "waves_3mm", "slope_up_2_5deg", "slope_up_5deg", "slope_down_5deg",
+                 "slope", "step_up", "step_down", "fig10", "mixed")
+SPEEDS_KMH = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5)
+PAPER_SPEED_KMH = 4.09
+WILSON_Z = 1.959964
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1.0 + WILSON_Z ** 2 / n
+    centre = (p + WILSON_Z ** 2 / (2 * n)) / den
+    half = WILSON_Z * math.sqrt(p * (1 - p) / n + WILSON_Z ** 2 / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def terrain_arg(name: str) -> str:
+    path = ROOT / "configs" / "terrain" / f"{name}.yaml"
+    return str(path) if path.is_file() else name
+
+
+def nested(dotted: dict) -> dict:
+    out: dict = {}
+    for key, value in dotted.items():
+        d = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = value
+    return out
+
+
+def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, engine: dict) -> dict:
+    data = {"run": {"terrain": terrain_arg(terrain), "batch": args.batch, "seconds": args.seconds,
+                    "seed": args.seed, "controller": controller},
+            "gait": {"speed_kmh": speed_kmh}, "engine": engine}
+    cfg = config_lib.build(data)
+    t0 = time.perf_counter()
+    res = runner.run(cfg, show_progress=False)
+    m = res.metrics
+    fallen = np.asarray(m["fallen"]).astype(bool)
+    diverged = np.asarray(m["diverged"]).astype(bool)
+    bad = int((fallen | diverged).sum())
+    peak = np.asarray(m["impact_peak_n"])
+    weight = float(bhr6p_jax.robot.constants.ROBOT_WEIGHT_N)
+    lo, hi = wilson(bad, args.batch)
+    return {
+        "rung": rung, "terrain": terrain, "speed_kmh": speed_kmh, "controller": controller,
+        "worlds": args.batch, "seconds": args.seconds, "seed": args.seed,
+        "falls": bad, "fall_rate": bad / args.batch, "fall_rate_ci95": [round(lo, 4), round(hi, 4)],
+        "diverged": int(diverged.sum()),
+        "impact_median_n": round(float(np.median(peak)), 1), "impact_p95_n": round(float(np.percentile(peak, 95)), 1),
+        "impact_p95_bw": round(float(np.percentile(peak, 95)) / weight, 3),
+        "zmp_rms_median_mm": round(1e3 * float(np.median(m["zmp_rms_m"])), 1),
+        "drift_max_m": round(float(np.max(np.abs(m["lateral_drift_m"]))), 3),
+        "speed_kmh_median": round(float(np.median(m["speed_kmh"])), 3),
+        "compile_s": round(res.compile_s, 1), "run_s": round(res.run_s, 1),
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rungs", nargs="+", default=list(DEFAULT_RUNGS))
+    ap.add_argument("--controllers", nargs="+", default=["hierarchical"])
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seed", type=int, default=50000)
+    ap.add_argument("--engine", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON list here")
+    args = ap.parse_args(argv)
+    engine = nested({k: yaml.safe_load(v) for k, v in (e.split("=", 1) for e in args.engine)})
+    rows = []
+    for rung in args.rungs:
+        cases = [(f"flat@{v}", "flat", v) for v in SPEEDS_KMH] if rung == "speeds" else [(rung, rung, PAPER_SPEED_KMH)]
+        for name, terrain, speed in cases:
+            for controller in args.controllers:
+                row = measure(name, terrain, speed, controller, args, engine)
+                if args.engine:
+                    row["engine"] = args.engine
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+                if args.out is not None:
+                    args.out.write_text(json.dumps(rows, indent=1))
+    print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()
