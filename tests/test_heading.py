@@ -103,7 +103,9 @@ def test_joint_references_turn_the_foot_by_the_offset(leg):
 def test_config_keys_and_bounds():
     cfg = config_lib.build({"engine": {"heading": {"gain_per_s": 3.0}}})
     assert cfg.engine.heading == hd.HeadingConfig(gain_per_s=3.0) and cfg.engine.heading.on
-    assert not config_lib.build({}).engine.heading.on
+    # On by default (for ``hierarchical``; engine.for_controller turns it off for the others).
+    assert config_lib.build({}).engine.heading.on
+    assert not config_lib.build({"engine": {"heading": {"gain_per_s": 0.0}}}).engine.heading.on
     with pytest.raises(config_lib.ConfigError, match=r"unknown key 'engine.heading.gain'"):
         config_lib.build({"engine": {"heading": {"gain": 3.0}}})
     with pytest.raises(config_lib.ConfigError, match=r"^engine.heading: gain_per_s: must be in \[0, 50\], got -1.0$"):

@@ -88,7 +88,8 @@ def test_sweep_report(sweep):
     labels = [s["label"] for s in env["sets"]]
     assert labels == ["best (sweep)", "paper", "spring_damper", "position"]
     assert len(env["table"]) == len(labels) * len(envelope.AXES)
-    assert env["heading"]["gain_per_s"] == 0.0  # the sweep's config leaves the heading hold off
+    # A sweep's config has no engine section: the heading hold keeps its default (on).
+    assert env["heading"]["gain_per_s"] == 3.0
     axes = {a.name: a for a in envelope.AXES}
     for row in env["table"]:
         a = axes[row["axis"]]

@@ -1,12 +1,13 @@
 """Worlds over several devices and in memory-sized chunks: the same metrics as one batch on one device.
 
 Several CPU devices exist only if ``--xla_force_host_platform_device_count`` is set before JAX
-starts, so the four-device run is a fresh Python process.  Per-world metrics are compared for
-bitwise equality (:data:`SHARDED_ATOL` is zero): each device runs the single-device program on
-its own worlds, and on the CPU a world's numbers do not depend on which others share its batch
-as long as a device holds at least two worlds.  (With one world per device XLA simplifies the
-size-1 batch away and compiles different arithmetic: metrics then differ by float32 roundoff
-grown by the dynamics, about 3e-5 relative over 0.5 s.  The tests keep two per device.)
+starts, so the four-device run is a fresh Python process.  Per-world metrics are compared to
+float32 roundoff grown by the dynamics (:data:`SHARDED_RTOL`): each device runs the
+single-device program on its own worlds, but XLA's CPU backend vectorizes a batch of two worlds
+and one of six differently (the stabilizer's small per-leg reductions are where they part), so a
+world's numbers differ in their last bits with the size of its batch; over 0.5 s that grows to
+about 1e-4 relative in an impact peak.  (With one world per device XLA simplifies the size-1 batch away
+altogether, which differs by about as much.  The tests keep two per device.)
 
 Compiled programs (all 0.5 s, hierarchical, flat): 6 worlds on one device (the unchunked
 reference), 2 worlds on one device (the chunks; also every chunk of the reference sweep), 8
@@ -28,7 +29,8 @@ from bhr6p_jax import tune
 from bhr6p_jax.sim import runner, sharding
 
 REPO = Path(__file__).resolve().parents[1]
-SHARDED_ATOL = 0.0  # bitwise: see the module docstring
+SHARDED_RTOL = 1e-3  # float32 roundoff grown over 0.5 s: see the module docstring
+SHARDED_ATOL = 1e-7  # for metrics that are zero in one run and roundoff in the other
 SUBPROCESS_TIMEOUT_S = 480.0
 DEVICES = 4
 OVERRIDES = {"run.batch": 6, "run.seconds": 0.5, "run.seed": 0, "run.terrain": "flat",
@@ -47,7 +49,7 @@ pytestmark = pytest.mark.skipif(jax.default_backend() != "cpu", reason="compares
 def _assert_same_metrics(a: dict, b: dict):
     assert set(a) == set(b)
     for k in a:
-        np.testing.assert_allclose(a[k], b[k], rtol=0.0, atol=SHARDED_ATOL, err_msg=k)
+        np.testing.assert_allclose(a[k], b[k], rtol=SHARDED_RTOL, atol=SHARDED_ATOL, err_msg=k)
 
 
 # -- units -----------------------------------------------------------------------------------

@@ -553,7 +553,8 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
         run_s += c["seconds"]
         back = np.argsort(np.concatenate(order))  # the chunks' worlds back in world order
         metrics = {k: np.concatenate([o.metrics._asdict()[k] for o in outs])[back] for k in outs[0].metrics._fields}
-        traces = {k: np.concatenate([o.traces[k] for o in outs])[back] for k in outs[0].traces}
+        traces = {k: np.concatenate([_trace_or_nan(o, k, outs) for o in outs])[back]
+                  for k in dict.fromkeys(k for o in outs for k in o.traces)}
         rounds.append(Round(set_idx, axis_idx, level, metrics, traces, data))
         if r + 1 < options.rounds:
             for (si, ai) in levels:
@@ -572,3 +573,13 @@ def _found(rounds: list[Round], si: int, ai: int) -> dict:
         lv.append(r.level[sel])
         ok.append(success(r.metrics)[sel])
     return edge(np.concatenate(lv), np.concatenate(ok))
+
+
+def _trace_or_nan(out, key, outs):
+    """``out``'s trace ``key``; NaN where its program does not record it (the stabilizer's traces
+    exist only in the program of the worlds that run it)."""
+    if key in out.traces:
+        return out.traces[key]
+    like = next(o.traces[key] for o in outs if key in o.traces)
+    worlds = next(iter(out.traces.values())).shape[0]
+    return np.full((worlds,) + like.shape[1:], np.nan, like.dtype if np.issubdtype(like.dtype, np.floating) else np.float32)
