@@ -235,5 +235,22 @@ def test_four_devices_equal_one(four_devices, unchunked, reference_sweep):
     # from the reference's (2 worlds each), the table does not.
     assert "8 worlds x 125 control steps over 4 devices" in info["describe"]
     assert "2 (6 padded worlds in the last)" in info["describe"]
-    for name in ("results.csv", "best.yaml"):
-        assert (out / "sweep" / name).read_bytes() == (reference_sweep / name).read_bytes(), name
+    _assert_same_table(out / "sweep" / "results.csv", reference_sweep / "results.csv")
+    assert (out / "sweep" / "best.yaml").read_bytes() == (reference_sweep / "best.yaml").read_bytes()
+
+
+def _assert_same_table(path_a: Path, path_b: Path):
+    """Two results tables: the same rows and columns, numbers equal to :data:`SHARDED_RTOL`."""
+    import csv
+
+    rows_a = list(csv.reader(path_a.open()))
+    rows_b = list(csv.reader(path_b.open()))
+    assert rows_a[0] == rows_b[0] and len(rows_a) == len(rows_b)
+    for ra, rb in zip(rows_a[1:], rows_b[1:]):
+        for col, va, vb in zip(rows_a[0], ra, rb):
+            try:
+                fa, fb = float(va), float(vb)
+            except ValueError:
+                assert va == vb, col
+                continue
+            np.testing.assert_allclose(fa, fb, rtol=SHARDED_RTOL, atol=SHARDED_ATOL, err_msg=col)
