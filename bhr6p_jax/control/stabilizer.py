@@ -12,10 +12,10 @@ in its own block with an ``on`` switch:
 
 **Ground re-referencing** (``terrain``).  A per-foot contact flag (vertical force
 above ``touchdown_force_n``, released below ``release_force_n`` or at the planned
-lift-off).  For ``latch_s`` after a touchdown, the landed sole's height and
-tilt are taken from the encoders and the IMU (forward kinematics in the frame
-levelled by the IMU, the other, already standing foot as the height anchor) and
-then held while the foot stands.  A standing foot's reference is its ground
+lift-off).  For ``latch_s`` after the first touchdown of a stance, the landed sole's
+height and tilt are taken from the encoders and the IMU (forward kinematics in
+the frame levelled by the IMU, the other foot, standing on ground already
+measured, as the height anchor) and then held while the foot stands.  A standing foot's reference is its ground
 (height and tilt) instead of the flat plan, so Compliance and the VSA return to
 the ground met; the pelvis height follows the mean of the two feet's grounds
 (a swinging foot's counted where it is heading).  A swinging foot aims at the ground
@@ -203,7 +203,7 @@ OFF = StabilizerConfig(on=False)
 
 class StabilizerState(NamedTuple):
     contact: jnp.ndarray  # (2,) 1.0 while the foot is on the ground
-    contact_s: jnp.ndarray  # (2,) time since its touchdown [s]
+    contact_s: jnp.ndarray  # (2,) time since the stance's first touchdown (0 in the air) [s]
     ground_z_m: jnp.ndarray  # (2,) height of the ground under each foot (latched)
     ground_tilt_rad: jnp.ndarray  # (2, 2) [pitch, roll] of that ground (latched)
     liftoff_tilt_rad: jnp.ndarray  # (2, 2) the foot's tilt reference when it lifted off
@@ -302,20 +302,25 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     now = (~early_swing) & (on | (was & ~off))
     touchdown = now & ~was
     contact = now.astype(dtype)
-    contact_s = jnp.where(now, state.contact_s + dt_s, 0.0)
+    # The stance clock starts at the first touchdown after a lift-off and runs on through the
+    # bounces of a landing (a foot that lands hard leaves the ground for a few periods): the
+    # ground is measured once per stance, not again at every bounce.
+    first = touchdown & (state.contact_s <= 0.0)
+    contact_s = jnp.where(early_swing, 0.0, jnp.where((state.contact_s > 0.0) | first, state.contact_s + dt_s, 0.0))
 
     ground_z, ground_tilt, seek = state.ground_z_m, state.ground_tilt_rad, state.seek_m
     liftoff_tilt = jnp.where((was & ~now)[:, None], ground_tilt, state.liftoff_tilt_rad)
     if cfg.terrain_on:
         # The other foot is the height anchor while it has stood longer than this one.
         other = jnp.array([1, 0])
-        anchored = now[other] & (contact_s[other] > contact_s)
+        # ... and only a foot whose own ground is measured, standing now, anchors.
+        anchored = now[other] & (contact_s[other] > tcfg.latch_s)
         est_z = ground_z[other] + sole_w[:, 2] - sole_w[other, 2]
         est_z = jnp.clip(est_z, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
         est_tilt = jnp.clip(foot_tilt, -tcfg.max_tilt_rad, tcfg.max_tilt_rad)
         measuring = now & (contact_s <= tcfg.latch_s) & anchored
         a = 1.0 - math.exp(-dt_s / tcfg.filter_s)
-        ground_z = jnp.where(touchdown & anchored, est_z, ground_z)
+        ground_z = jnp.where(first & anchored, est_z, ground_z)
         ground_z = jnp.where(measuring, ground_z + a * (est_z - ground_z), ground_z)
         ground_tilt = jnp.where(measuring[:, None], ground_tilt + a * (est_tilt - ground_tilt), ground_tilt)
         # Touchdown seeking: past the planned footfall (or in its last tenth) without ground.
