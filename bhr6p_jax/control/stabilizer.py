@@ -18,7 +18,7 @@ the frame levelled by the IMU, the other foot, standing on ground already
 measured, as the height anchor) and then held while the foot stands.  A standing foot's reference is its ground
 (height and tilt) instead of the flat plan, so Compliance and the VSA return to
 the ground met; the pelvis height follows the mean of the two feet's grounds
-(a swinging foot's counted where it is heading).  A swinging foot aims at the ground
+(a swinging foot's counted where it is heading), through a smooth filter.  A swinging foot aims at the ground
 predicted by the plane of the standing foot (its height and tilt extended to
 the planned footfall), rising to it early when it is higher and descending
 late when it is lower; if it finds no ground at the end of its swing it keeps
@@ -82,6 +82,7 @@ class TerrainConfig:
     seek_speed_m_s, seek_limit_m: touchdown seeking below the predicted ground.
     swing_imu: the swing leg's inverse kinematics takes the trunk's roll and pitch.
     predict_slope: the swing foot aims at the standing foot's plane, not its height.
+    pelvis_filter_s: time constant of the pelvis height's critically damped filter [s].
     """
 
     on: bool = True
@@ -95,6 +96,7 @@ class TerrainConfig:
     seek_limit_m: float = 0.06
     swing_imu: bool = True
     predict_slope: bool = True
+    pelvis_filter_s: float = 0.1
 
     def validate(self):
         _check("release_force_n", 0.0 < self.release_force_n < self.touchdown_force_n,
@@ -108,6 +110,8 @@ class TerrainConfig:
         _check("max_step_m", 0.0 <= self.max_step_m <= 0.3, f"must lie in [0, 0.3] m, got {self.max_step_m}")
         _check("seek_speed_m_s", 0.0 <= self.seek_speed_m_s <= 2.0,
                f"must lie in [0, 2] m/s, got {self.seek_speed_m_s}")
+        _check("pelvis_filter_s", 0.01 <= self.pelvis_filter_s <= 2.0,
+               f"must lie in [0.01, 2] s, got {self.pelvis_filter_s}")
         _check("seek_limit_m", 0.0 <= self.seek_limit_m <= 0.2,
                f"must lie in [0, 0.2] m, got {self.seek_limit_m}")
         return self
@@ -209,6 +213,8 @@ class StabilizerState(NamedTuple):
     liftoff_tilt_rad: jnp.ndarray  # (2, 2) the foot's tilt reference when it lifted off
     seek_m: jnp.ndarray  # (2,) touchdown seeking below the predicted ground (<= 0)
     base_m: jnp.ndarray  # (2,) the ground height each foot's reference was referred to last
+    pelvis_z_m: jnp.ndarray  # () the pelvis height offset (the filter's output)
+    pelvis_vz_m_s: jnp.ndarray  # () its rate
     swing_imu_weight: jnp.ndarray  # (2,) weight of the trunk attitude in each leg's IK
     com_error_m: jnp.ndarray  # (2,) last CoM error
     com_rate_m_s: jnp.ndarray  # (2,) its low-passed rate
@@ -220,6 +226,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
     return StabilizerState(
         contact=jnp.ones((N_LEGS,), dtype), contact_s=jnp.ones((N_LEGS,), dtype),
         ground_z_m=z2, ground_tilt_rad=z22, liftoff_tilt_rad=z22, seek_m=z2, base_m=z2,
+        pelvis_z_m=jnp.zeros((), dtype), pelvis_vz_m_s=jnp.zeros((), dtype),
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
         force_difference_m=jnp.zeros((), dtype),
     )
@@ -347,16 +354,25 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         tilt_ref = jnp.where(now[:, None], ground_tilt,
                              liftoff_tilt + (tilt_target - liftoff_tilt) * swing_blend(jnp.clip(phase / 0.8, 0.0, 1.0))[:, None])
         # The pelvis rides at the mean of the two feet's grounds, the swinging foot's counted
-        # where it is heading: stepping down, the pelvis is already lower when the foot lands,
-        # so the landing leg need not reach; stepping up, neither leg takes the whole rise.
-        pelvis_z = jnp.mean(base)
+        # where it is heading, in proportion to its swing phase: stepping down, the pelvis is
+        # already lower when the foot lands, so the landing leg need not reach; stepping up,
+        # neither leg takes the whole rise.  A critically damped second-order filter
+        # (``pelvis_filter_s``) smooths it: the swing's own blend, or a landing that corrects the
+        # prediction by a few centimetres, moved directly into the pelvis would accelerate the
+        # whole body by a good part of g (measured: stance forces of 2 body weights uphill).
+        heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
+        pelvis_target = jnp.mean(jnp.where(now, ground_z, heading_to))
+        w_p = 1.0 / tcfg.pelvis_filter_s
+        acc_p = w_p * w_p * (pelvis_target - state.pelvis_z_m) - 2.0 * w_p * state.pelvis_vz_m_s
+        pelvis_vz = state.pelvis_vz_m_s + dt_s * acc_p
+        pelvis_z = state.pelvis_z_m + dt_s * pelvis_vz
         w_target = 1.0 - contact if tcfg.swing_imu else jnp.zeros_like(contact)
         w_imu = state.swing_imu_weight + (1.0 - math.exp(-dt_s / 0.02)) * (w_target - state.swing_imu_weight)
     else:
         base = jnp.zeros((N_LEGS,), dtype)
         ankle_offset = base
         tilt_ref = jnp.zeros((N_LEGS, 2), dtype)
-        pelvis_z = jnp.zeros((), dtype)
+        pelvis_z, pelvis_vz = state.pelvis_z_m, state.pelvis_vz_m_s
         w_imu = state.swing_imu_weight
 
     # ---- capture-point feedback ----------------------------------------------------------
@@ -406,7 +422,8 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     )
     new_state = StabilizerState(
         contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
-        liftoff_tilt_rad=liftoff_tilt, seek_m=seek, base_m=base, swing_imu_weight=w_imu,
+        liftoff_tilt_rad=liftoff_tilt, seek_m=seek, base_m=base, pelvis_z_m=pelvis_z,
+        pelvis_vz_m_s=pelvis_vz, swing_imu_weight=w_imu,
         com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff,
     )
     return corr, new_state
