@@ -330,8 +330,10 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         ground_z = jnp.where(first & anchored, est_z, ground_z)
         ground_z = jnp.where(measuring, ground_z + a * (est_z - ground_z), ground_z)
         ground_tilt = jnp.where(measuring[:, None], ground_tilt + a * (est_tilt - ground_tilt), ground_tilt)
-        # Touchdown seeking: past the planned footfall (or in its last tenth) without ground.
-        seeking = (~now) & ((support > 0.5) | (phase > 0.9))
+        # Touchdown seeking: past the planned footfall without ground.  (Starting earlier, in the
+        # swing's last tenth, pushed the foot below flat ground before it got there and raised
+        # the flat-ground impact peaks.)
+        seeking = (~now) & (support > 0.5)
         seek = jnp.where(now, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
                                                                     -tcfg.seek_limit_m), seek))
         # A swinging foot aims at the standing foot's ground extended to where it is planned.
