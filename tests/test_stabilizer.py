@@ -92,7 +92,7 @@ def test_a_higher_touchdown_is_latched_and_the_pelvis_follows():
     assert abs(float(state.ground_tilt_rad[1, 0]) + math.radians(3.0)) < 1e-3
     # The standing foot's reference is its ground; the pelvis rides at the mean of both.
     np.testing.assert_allclose(np.asarray(corr.ground_offset_m), np.asarray(state.ground_z_m), atol=1e-6)
-    # (through its filter: after 0.12 s of a 0.1 s critically damped filter, on its way up)
+    # (through its critically damped filter)
     assert 0.2 * float(jnp.mean(state.ground_z_m)) < float(corr.pelvis_offset_m[2]) < float(jnp.mean(state.ground_z_m))
     # Once latched, the ground holds for the rest of the stance whatever the encoders read.
     plan_t = _plan_at(k_td + 40)

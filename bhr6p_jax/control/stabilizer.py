@@ -96,7 +96,7 @@ class TerrainConfig:
     seek_limit_m: float = 0.06
     swing_imu: bool = True
     predict_slope: bool = True
-    pelvis_filter_s: float = 0.1
+    pelvis_filter_s: float = 0.03
 
     def validate(self):
         _check("release_force_n", 0.0 < self.release_force_n < self.touchdown_force_n,
@@ -215,6 +215,7 @@ class StabilizerState(NamedTuple):
     base_m: jnp.ndarray  # (2,) the ground height each foot's reference was referred to last
     pelvis_z_m: jnp.ndarray  # () the pelvis height offset (the filter's output)
     pelvis_vz_m_s: jnp.ndarray  # () its rate
+    pelvis_target_m: jnp.ndarray  # () the filter's last target
     swing_imu_weight: jnp.ndarray  # (2,) weight of the trunk attitude in each leg's IK
     com_error_m: jnp.ndarray  # (2,) last CoM error
     com_rate_m_s: jnp.ndarray  # (2,) its low-passed rate
@@ -227,6 +228,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         contact=jnp.ones((N_LEGS,), dtype), contact_s=jnp.ones((N_LEGS,), dtype),
         ground_z_m=z2, ground_tilt_rad=z22, liftoff_tilt_rad=z22, seek_m=z2, base_m=z2,
         pelvis_z_m=jnp.zeros((), dtype), pelvis_vz_m_s=jnp.zeros((), dtype),
+        pelvis_target_m=jnp.zeros((), dtype),
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
         force_difference_m=jnp.zeros((), dtype),
     )
@@ -330,18 +332,20 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         ground_z = jnp.where(first & anchored, est_z, ground_z)
         ground_z = jnp.where(measuring, ground_z + a * (est_z - ground_z), ground_z)
         ground_tilt = jnp.where(measuring[:, None], ground_tilt + a * (est_tilt - ground_tilt), ground_tilt)
-        # Touchdown seeking: past the planned footfall without ground.  (Starting earlier, in the
-        # swing's last tenth, pushed the foot below flat ground before it got there and raised
-        # the flat-ground impact peaks.)
-        seeking = (~now) & (support > 0.5)
-        seek = jnp.where(now, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
-                                                                    -tcfg.seek_limit_m), seek))
         # A swinging foot aims at the standing foot's ground extended to where it is planned.
         d_xy = ankle_plan[:, :2] - ankle_plan[other, :2]
         if tcfg.predict_slope:
             target = _ground_height_at(ground_z[other], ground_tilt[other], d_xy[:, 0], d_xy[:, 1])
         else:
             target = ground_z[other]
+        # Touchdown seeking: past the planned footfall without ground, or in the swing's last
+        # tenth where the ground is expected lower than the foot left (downhill, a step down:
+        # there the prediction errs short).  Seeking in that last tenth on level or rising
+        # ground pressed the foot below it before it got there and raised the impact peaks.
+        descending = target < ground_z - 0.005
+        seeking = (~now) & ((support > 0.5) | ((phase > 0.9) & descending))
+        seek = jnp.where(now, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
+                                                                    -tcfg.seek_limit_m), seek))
         s_up = swing_blend(jnp.clip(phase / 0.3, 0.0, 1.0))
         s_down = swing_blend(jnp.clip((phase - 0.6) / 0.35, 0.0, 1.0))
         blend = jnp.where(target > ground_z, s_up, s_down)
@@ -364,8 +368,11 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # whole body by a good part of g (measured: stance forces of 2 body weights uphill).
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(now, ground_z, heading_to))
+        # The target's own rate is fed forward, so a ramp (a uniform slope) is followed without lag.
         w_p = 1.0 / tcfg.pelvis_filter_s
-        acc_p = w_p * w_p * (pelvis_target - state.pelvis_z_m) - 2.0 * w_p * state.pelvis_vz_m_s
+        target_rate = jnp.clip((pelvis_target - state.pelvis_target_m) / dt_s, -0.5, 0.5)
+        acc_p = (w_p * w_p * (pelvis_target - state.pelvis_z_m)
+                 + 2.0 * w_p * (target_rate - state.pelvis_vz_m_s))
         pelvis_vz = state.pelvis_vz_m_s + dt_s * acc_p
         pelvis_z = state.pelvis_z_m + dt_s * pelvis_vz
         w_target = 1.0 - contact if tcfg.swing_imu else jnp.zeros_like(contact)
@@ -375,6 +382,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         ankle_offset = base
         tilt_ref = jnp.zeros((N_LEGS, 2), dtype)
         pelvis_z, pelvis_vz = state.pelvis_z_m, state.pelvis_vz_m_s
+        pelvis_target = state.pelvis_target_m
         w_imu = state.swing_imu_weight
 
     # ---- capture-point feedback ----------------------------------------------------------
@@ -425,7 +433,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     new_state = StabilizerState(
         contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
         liftoff_tilt_rad=liftoff_tilt, seek_m=seek, base_m=base, pelvis_z_m=pelvis_z,
-        pelvis_vz_m_s=pelvis_vz, swing_imu_weight=w_imu,
+        pelvis_vz_m_s=pelvis_vz, pelvis_target_m=pelvis_target, swing_imu_weight=w_imu,
         com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff,
     )
     return corr, new_state
