@@ -22,7 +22,10 @@ the ground met; the pelvis height follows the mean of the two feet's grounds
 predicted by the plane of the standing foot (its height and tilt extended to
 the planned footfall), rising to it early when it is higher and descending
 late when it is lower; if it finds no ground at the end of its swing it keeps
-going down at ``seek_speed_m_s`` (at most ``seek_limit_m``) until it does.
+going down at ``seek_speed_m_s`` (at most ``seek_limit_m``) until it does.  The
+plan's clock does not wait for it, so that descent is fast (0.6 m/s: at 0.25 m/s
+a blind 4 cm step down made 14 of 64 worlds fall, the double support shifting
+the weight onto a foot still in the air).
 
 **Swing attitude** (``terrain.swing_imu``).  The swing leg's inverse kinematics
 takes the trunk's measured roll and pitch, so the swing foot keeps its planned
@@ -92,7 +95,7 @@ class TerrainConfig:
     filter_s: float = 0.015
     max_tilt_rad: float = 0.2
     max_step_m: float = 0.12
-    seek_speed_m_s: float = 0.25
+    seek_speed_m_s: float = 0.6
     seek_limit_m: float = 0.06
     swing_imu: bool = True
     predict_slope: bool = True
