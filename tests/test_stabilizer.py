@@ -12,7 +12,6 @@ from bhr6p_jax.control import stabilizer as st
 from bhr6p_jax.control.base import Obs
 from bhr6p_jax.planning import GaitConfig, make_plan
 from bhr6p_jax.robot import constants as rc
-from bhr6p_jax.robot import kinematics as kin
 from bhr6p_jax.sim import engine
 
 DT_S = 0.004
