@@ -106,6 +106,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     engine = nested({k: yaml.safe_load(v) for k, v in (e.split("=", 1) for e in args.engine)})
     rows = []
+    try:
+        run_rungs(args, engine, rows)
+    except config_lib.ConfigError as err:  # a bad rung name, terrain file or engine key: one line
+        raise SystemExit(f"error: {err}") from None
+    print(json.dumps(rows))
+
+
+def run_rungs(args, engine: dict, rows: list) -> None:
     for rung in args.rungs:
         cases = [(f"flat@{v}", "flat", v) for v in SPEEDS_KMH] if rung == "speeds" else [(rung, rung, PAPER_SPEED_KMH)]
         for name, terrain, speed in cases:
@@ -117,7 +125,6 @@ def main(argv=None):
                 print(json.dumps(row), flush=True)
                 if args.out is not None:
                     args.out.write_text(json.dumps(rows, indent=1))
-    print(json.dumps(rows))
 
 
 if __name__ == "__main__":

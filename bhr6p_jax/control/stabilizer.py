@@ -23,9 +23,9 @@ predicted by the plane of the standing foot (its height and tilt extended to
 the planned footfall), rising to it early when it is higher and descending
 late when it is lower; if it finds no ground at the end of its swing it keeps
 going down at ``seek_speed_m_s`` (at most ``seek_limit_m``) until it does.  The
-plan's clock does not wait for it, so that descent is fast (0.6 m/s: at 0.25 m/s
-a blind 4 cm step down made 14 of 64 worlds fall, the double support shifting
-the weight onto a foot still in the air).
+plan's clock does not wait for it, so that descent is fast: a slow one leaves
+the double support shifting the weight onto a foot still in the air
+(``benchmarks/RESULTS.md``, "Blind walking with the stabilizer").
 
 **Swing attitude** (``terrain.swing_imu``).  The swing leg's inverse kinematics
 takes the trunk's measured roll and pitch, so the swing foot keeps its planned
@@ -325,7 +325,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     if cfg.terrain_on:
         # The other foot is the height anchor while it has stood longer than this one.
         other = jnp.array([1, 0])
-        # ... and only a foot whose own ground is measured, standing now, anchors.
+        # The anchor is the other foot, standing now on a ground already measured.
         anchored = now[other] & (contact_s[other] > tcfg.latch_s)
         est_z = ground_z[other] + sole_w[:, 2] - sole_w[other, 2]
         est_z = jnp.clip(est_z, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
@@ -368,7 +368,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # neither leg takes the whole rise.  A critically damped second-order filter
         # (``pelvis_filter_s``) smooths it: the swing's own blend, or a landing that corrects the
         # prediction by a few centimetres, moved directly into the pelvis would accelerate the
-        # whole body by a good part of g (measured: stance forces of 2 body weights uphill).
+        # whole body by a good part of g (uphill stance forces, ``benchmarks/RESULTS.md``).
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(now, ground_z, heading_to))
         # The target's own rate is fed forward, so a ramp (a uniform slope) is followed without lag.
