@@ -320,6 +320,11 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     first = touchdown & (state.contact_s <= 0.0)
     contact_s = jnp.where(early_swing, 0.0, jnp.where((state.contact_s > 0.0) | first, state.contact_s + dt_s, 0.0))
 
+    # A foot has landed from its stance's first touchdown on, through the bounces of the landing:
+    # its reference stays on the ground it met.  Re-aiming it at the swing's target at every
+    # bounce moved the reference by the height of a step each period, a limit cycle at half the
+    # control rate that pounded the foot onto the step (``benchmarks/RESULTS.md``).
+    landed = contact_s > 0.0
     ground_z, ground_tilt, seek = state.ground_z_m, state.ground_tilt_rad, state.seek_m
     liftoff_tilt = jnp.where((was & ~now)[:, None], ground_tilt, state.liftoff_tilt_rad)
     if cfg.terrain_on:
@@ -346,8 +351,8 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # there the prediction errs short).  Seeking in that last tenth on level or rising
         # ground pressed the foot below it before it got there and raised the impact peaks.
         descending = target < ground_z - 0.005
-        seeking = (~now) & ((support > 0.5) | ((phase > 0.9) & descending))
-        seek = jnp.where(now, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
+        seeking = (~landed) & ((support > 0.5) | ((phase > 0.9) & descending))
+        seek = jnp.where(landed, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
                                                                     -tcfg.seek_limit_m), seek))
         s_up = swing_blend(jnp.clip(phase / 0.3, 0.0, 1.0))
         s_down = swing_blend(jnp.clip((phase - 0.6) / 0.35, 0.0, 1.0))
@@ -356,11 +361,11 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # Off the ground where the plan has the foot down (past the footfall, or a standing
         # foot unloaded for a moment): the last reference holds; only a planned swing aims anew.
         swing_base = jnp.where(support > 0.5, state.base_m, swing_base)
-        base = jnp.where(now, ground_z, swing_base)
+        base = jnp.where(landed, ground_z, swing_base)
         # A foot on the ground drops what is left of its planned lift.
-        ankle_offset = jnp.where(now, ground_z - lift_h, swing_base + seek)
+        ankle_offset = jnp.where(landed, ground_z - lift_h, swing_base + seek)
         tilt_target = ground_tilt[other]
-        tilt_ref = jnp.where(now[:, None], ground_tilt,
+        tilt_ref = jnp.where(landed[:, None], ground_tilt,
                              liftoff_tilt + (tilt_target - liftoff_tilt) * swing_blend(jnp.clip(phase / 0.8, 0.0, 1.0))[:, None])
         # The pelvis rides at the mean of the two feet's grounds, the swinging foot's counted
         # where it is heading, in proportion to its swing phase: stepping down, the pelvis is
@@ -370,7 +375,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # prediction by a few centimetres, moved directly into the pelvis would accelerate the
         # whole body by a good part of g (uphill stance forces, ``benchmarks/RESULTS.md``).
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
-        pelvis_target = jnp.mean(jnp.where(now, ground_z, heading_to))
+        pelvis_target = jnp.mean(jnp.where(landed, ground_z, heading_to))
         # The target's own rate is fed forward, so a ramp (a uniform slope) is followed without lag.
         w_p = 1.0 / tcfg.pelvis_filter_s
         target_rate = jnp.clip((pelvis_target - state.pelvis_target_m) / dt_s, -0.5, 0.5)
