@@ -355,7 +355,11 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         seek = jnp.where(landed, 0.0, jnp.where(seeking, jnp.maximum(seek - tcfg.seek_speed_m_s * dt_s,
                                                                     -tcfg.seek_limit_m), seek))
         s_up = swing_blend(jnp.clip(phase / 0.3, 0.0, 1.0))
-        s_down = swing_blend(jnp.clip((phase - 0.6) / 0.35, 0.0, 1.0))
+        # Lower ground is followed as the foot travels (the planner's default travel profile),
+        # so the foot keeps its lift above the predicted slope and its descent onto it is the
+        # planned one; lowering it late added the slope's drop to the swing's own descent and
+        # landed the foot downhill at twice the speed.
+        s_down = swing_blend(phase)
         blend = jnp.where(target > ground_z, s_up, s_down)
         swing_base = ground_z + (target - ground_z) * blend
         # Off the ground where the plan has the foot down (past the footfall, or a standing
