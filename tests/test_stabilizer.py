@@ -99,6 +99,31 @@ def test_a_higher_touchdown_is_latched_and_the_pelvis_follows():
     assert float(held.ground_z_m[1]) == pytest.approx(float(state.ground_z_m[1]))
 
 
+BOUNCE_TOL_M = 2e-3  # the landed foot's reference through a bouncing landing (the latch's low-pass)
+
+
+def test_a_landing_that_bounces_keeps_the_ground_it_met():
+    """A swing foot meets a 4 cm step before its footfall and bounces off it every other period:
+    its reference stays on the step (re-aiming it at the swing target at each release moved it
+    by the step's height every period, a limit cycle that pounded the foot onto the step)."""
+    cfg = st.StabilizerConfig()
+    step = jax.jit(lambda s, o, p: st.stabilizer_step(cfg, s, o, p, DT_S))
+    late_swing = (PLAN.support[:, 1] < 0.5) & (PLAN.swing_phase[:, 1] > 0.8) & (PLAN.time_s > GAIT.stand_s + 0.5)
+    k0 = _first(late_swing)
+    state = st.stabilizer_init()._replace(contact=jnp.array([1.0, 0.0]), contact_s=jnp.array([1.0, 0.0]))
+    refs = []
+    for i in range(12):
+        plan_t = _plan_at(k0 + i)
+        lift_h = float(plan_t.ankle_height_m[1])
+        q = _joints(plan_t, dz_m=(0.0, 0.04 - lift_h))
+        fz = (300.0, 300.0 if i % 2 == 0 else 0.0)
+        corr, state = step(state, _obs(plan_t, q, fz=fz), plan_t)
+        refs.append(lift_h + float(corr.ankle_offset_m[1]))
+    assert float(state.ground_z_m[1]) == pytest.approx(0.04, abs=LATCH_TOL_M)
+    # From the first touchdown on, the reference sits on the step whether the foot is loaded or not.
+    np.testing.assert_allclose(refs, 0.04, atol=BOUNCE_TOL_M)
+
+
 def test_force_difference_shortens_the_overloaded_leg():
     cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), dcm=st.DcmConfig(on=False))
     k = _first((PLAN.support.min(-1) > 0.5) & (PLAN.time_s > 0.1))
