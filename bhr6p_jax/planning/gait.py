@@ -80,6 +80,9 @@ class GaitConfig:
         rising and descending with the box shape.
       swing_travel_start, swing_travel_end: the part of the swing phase in
         which the box shape's horizontal travel happens.
+      multibody_passes: passes of the preview servo's second stage on the gap
+        between the cart-table and the multibody ZMP of the planned motion
+        (:mod:`bhr6p_jax.planning.multibody`); 0 plans on the cart table alone.
     """
 
     speed_kmh: float = 3.0
@@ -101,6 +104,7 @@ class GaitConfig:
     swing_descent_share: float = 0.3
     swing_travel_start: float = 0.0
     swing_travel_end: float = 1.0
+    multibody_passes: int = 0
 
     # -- derived static quantities (Python numbers) --------------------------
     @property
@@ -172,6 +176,7 @@ class GaitConfig:
               f"> {MAX_STEP_LENGTH_M} m")
         check("step_width_m", 0.0 < self.step_width_m <= 0.5, "must lie in (0, 0.5] m")
         check("foot_lift_m", 0.0 <= self.foot_lift_m <= 0.3, "must lie in [0, 0.3] m")
+        check("multibody_passes", self.multibody_passes in (0, 1, 2, 3), "must be 0, 1, 2 or 3")
         for name in ("swing_rise_share", "swing_descent_share"):
             check(name, 0.05 <= getattr(self, name) <= 0.45, "must lie in [0.05, 0.45]")
         check("swing_travel_start", 0.0 <= self.swing_travel_start < self.swing_travel_end,

@@ -25,6 +25,7 @@ import numpy as np
 
 from bhr6p_jax.planning.footsteps import footprint_x_m, n_steps_for, zmp_reference_m
 from bhr6p_jax.planning.gait import ANKLE_HEIGHT_M, GaitConfig, timeline
+from bhr6p_jax.planning.multibody import multibody_zmp_m
 from bhr6p_jax.planning.preview import cart_table, preview_control, preview_gains
 from bhr6p_jax.planning.swing import ankle_trajectory
 from bhr6p_jax.planning.wrench import desired_wrench, total_vertical_force_n
@@ -111,6 +112,15 @@ def _make_plan(gait: GaitConfig, duration_s: float, mass_kg, speed_m_s) -> Plan:
     com_xy, vel_xy = com_state[:, 0], com_state[:, 1]
     ones, zeros = jnp.ones((n_out, 1)), jnp.zeros((n_out, 1))
     ankle = jnp.concatenate([ankle_xy, (ANKLE_HEIGHT_M + height)[..., None]], axis=-1)
+    offset = jnp.array([gait.com_ahead_of_pelvis_m, 0.0])
+    # Second stage (Kajita 2003): the same servo, run on the gap between the cart-table ZMP and
+    # the multibody ZMP of the planned motion, moves the CoM so that the robot's bodies, legs
+    # included, put their ZMP where the plan wants it (planning/multibody.py).
+    for _ in range(gait.multibody_passes):
+        pelvis = jnp.concatenate([com_xy - offset, gait.pelvis_height_m * ones], axis=-1)
+        gap = zmp_plan - multibody_zmp_m(pelvis, ankle, gait.control_dt_s)
+        d_state, _ = preview_control(gains, model, gap, n_out, n_before=gait.n_preview)
+        com_xy, vel_xy = com_xy + d_state[:, 0], vel_xy + d_state[:, 1]
     return Plan(
         time_s=jnp.asarray(np.arange(n_out) * gait.control_dt_s, float),
         com_pos_m=jnp.concatenate([com_xy, gait.com_height_m * ones], axis=-1),
@@ -118,7 +128,7 @@ def _make_plan(gait: GaitConfig, duration_s: float, mass_kg, speed_m_s) -> Plan:
         zmp_ref_m=zmp_ref[:n_out],
         zmp_plan_m=zmp_plan,
         pelvis_pos_m=jnp.concatenate(
-            [com_xy - jnp.array([gait.com_ahead_of_pelvis_m, 0.0]), gait.pelvis_height_m * ones], axis=-1
+            [com_xy - offset, gait.pelvis_height_m * ones], axis=-1
         ),
         ankle_pos_m=ankle,
         ankle_height_m=height,
