@@ -85,8 +85,10 @@ def test_a_higher_touchdown_is_latched_and_the_pelvis_follows():
         plan_t = _plan_at(k)
         q = _joints(plan_t, dz_m=(0.0, 0.04), pitch_rad=(0.0, -math.radians(3.0)))
         corr, state = step(state, _obs(plan_t, q, fz=(300.0, 300.0)), plan_t)
-    sole_rise = 0.04 + rc.ANKLE_TO_SOLE_M * (1 - math.cos(math.radians(3.0)))
-    assert abs(float(state.ground_z_m[1]) - sole_rise) < LATCH_TOL_M
+    # Heights are read at the lowest sole corners: the toe-up foot's heel, the flat foot's sole.
+    pitch = math.radians(3.0)
+    heel_rise = 0.04 + rc.ANKLE_TO_SOLE_M * (1 - math.cos(pitch)) - float(rc.SOLE_C_M[1]) * math.sin(pitch)
+    assert abs(float(state.ground_z_m[1]) - heel_rise) < LATCH_TOL_M
     assert abs(float(state.ground_z_m[0])) < LATCH_TOL_M
     assert abs(float(state.ground_tilt_rad[1, 0]) + math.radians(3.0)) < 1e-3
     # The standing foot's reference is its ground; the pelvis rides at the mean of both.

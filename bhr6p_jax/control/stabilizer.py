@@ -13,9 +13,11 @@ in its own block with an ``on`` switch:
 **Ground re-referencing** (``terrain``).  A per-foot contact flag (vertical force
 above ``touchdown_force_n``, released below ``release_force_n`` or at the planned
 lift-off).  For ``latch_s`` after the first touchdown of a stance, the landed sole's
-height and tilt are taken from the encoders and the IMU (forward kinematics in
-the frame levelled by the IMU, the other foot, standing on ground already
-measured, as the height anchor) and then held while the foot stands.  A standing foot's reference is its ground
+height (at its lowest sole corner) and tilt are taken from the encoders and the
+IMU (forward kinematics in the frame levelled by the IMU, the other foot's lowest
+corner, standing on ground already measured, as the height anchor) and then held
+while the foot stands; the landed foot's reference goes down onto it no faster
+than ``press_speed_m_s``.  A standing foot's reference is its ground
 (height and tilt) instead of the flat plan, so Compliance and the VSA return to
 the ground met; the pelvis height follows the mean of the two feet's grounds
 (a swinging foot's counted where it is heading), through a smooth filter.  A swinging foot aims at the ground
@@ -86,6 +88,7 @@ class TerrainConfig:
     swing_imu: the swing leg's inverse kinematics takes the trunk's roll and pitch.
     predict_slope: the swing foot aims at the standing foot's plane, not its height.
     pelvis_filter_s: time constant of the pelvis height's critically damped filter [s].
+    press_speed_m_s: the fastest a landed foot's reference goes down into its ground [m/s].
     """
 
     on: bool = True
@@ -100,6 +103,7 @@ class TerrainConfig:
     swing_imu: bool = True
     predict_slope: bool = True
     pelvis_filter_s: float = 0.03
+    press_speed_m_s: float = 0.1
 
     def validate(self):
         _check("release_force_n", 0.0 < self.release_force_n < self.touchdown_force_n,
@@ -115,6 +119,8 @@ class TerrainConfig:
                f"must lie in [0, 2] m/s, got {self.seek_speed_m_s}")
         _check("pelvis_filter_s", 0.01 <= self.pelvis_filter_s <= 2.0,
                f"must lie in [0.01, 2] s, got {self.pelvis_filter_s}")
+        _check("press_speed_m_s", 0.001 <= self.press_speed_m_s <= 10.0,
+               f"must lie in [0.001, 10] m/s, got {self.press_speed_m_s}")
         _check("seek_limit_m", 0.0 <= self.seek_limit_m <= 0.2,
                f"must lie in [0, 0.2] m, got {self.seek_limit_m}")
         return self
@@ -223,6 +229,7 @@ class StabilizerState(NamedTuple):
     com_error_m: jnp.ndarray  # (2,) last CoM error
     com_rate_m_s: jnp.ndarray  # (2,) its low-passed rate
     force_difference_m: jnp.ndarray  # () dz
+    offset_m: jnp.ndarray  # (2,) each ankle's ground offset last period
 
 
 def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
@@ -233,7 +240,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         pelvis_z_m=jnp.zeros((), dtype), pelvis_vz_m_s=jnp.zeros((), dtype),
         pelvis_target_m=jnp.zeros((), dtype),
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
-        force_difference_m=jnp.zeros((), dtype),
+        force_difference_m=jnp.zeros((), dtype), offset_m=z2,
     )
 
 
@@ -262,6 +269,14 @@ def no_correction(obs: Obs) -> Correction:
     dtype = obs.wrench.dtype
     z2, z22 = jnp.zeros((N_LEGS,), dtype), jnp.zeros((N_LEGS, 2), dtype)
     return Correction(obs.wrench_des, z2, z2, z22, jnp.zeros((3,), dtype), z22, jnp.zeros((2,), dtype))
+
+
+def lowest_corner_z_m(body_quat, joint_pos_rad):
+    """(2,) height of each foot's lowest sole corner in the pelvis frame levelled by the IMU."""
+    q = body_quat / jnp.linalg.norm(body_quat)
+    level = kin.rot_z(-kin.quat_yaw_rad(q)) @ kin.quat_to_rot(q)
+    return jnp.stack([jnp.min((kin.sole_corners_fk(joint_pos_rad[leg], leg) @ level.T)[:, 2])
+                      for leg in range(N_LEGS)])
 
 
 def levelled_kinematics(body_quat, joint_pos_rad):
@@ -332,8 +347,18 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         other = jnp.array([1, 0])
         # The anchor is the other foot, standing now on a ground already measured.
         anchored = now[other] & (contact_s[other] > tcfg.latch_s)
-        est_z = ground_z[other] + sole_w[:, 2] - sole_w[other, 2]
+        # Heights are read at the feet's lowest sole corners, which are on the ground whether a
+        # foot stands flat, peels off at the end of its stance or rocks on a stair's edge; the
+        # sole centres are not (a rear foot on its toe, or a front foot on an edge, read the next
+        # foot's step centimetres off, and the error passed on from foot to foot).  Only the
+        # touchdown's first reading takes the landing foot's sole centre: landing heel first,
+        # its lowest corner pulled the reference onto the ground before the foot had rolled
+        # flat, a stiff landing; the readings after it, the foot rolling flat, take the corner.
+        low = lowest_corner_z_m(obs.body_quat.astype(dtype), obs.joint_pos_rad.astype(dtype))
+        est_first = ground_z[other] + sole_w[:, 2] - low[other]
+        est_z = ground_z[other] + low - low[other]
         est_z = jnp.clip(est_z, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
+        est_first = jnp.clip(est_first, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
         est_tilt = jnp.clip(foot_tilt, -tcfg.max_tilt_rad, tcfg.max_tilt_rad)
         measuring = now & (contact_s <= tcfg.latch_s) & anchored
         a = 1.0 - math.exp(-dt_s / tcfg.filter_s)
@@ -368,6 +393,12 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         base = jnp.where(landed, ground_z, swing_base)
         # A foot on the ground drops what is left of its planned lift.
         ankle_offset = jnp.where(landed, ground_z - lift_h, swing_base + seek)
+        # A landed foot's reference goes down into the ground it met no faster than
+        # ``press_speed_m_s`` (up, away from it, at once): a touchdown's reading a few millimetres
+        # below the foot, put in at once, made a stiff landing of a foot still rolling flat.
+        ankle_offset = jnp.where(landed, jnp.maximum(ankle_offset, state.offset_m - tcfg.press_speed_m_s * dt_s),
+                                 ankle_offset)
+        offset_now = ankle_offset
         tilt_target = ground_tilt[other]
         tilt_ref = jnp.where(landed[:, None], ground_tilt,
                              liftoff_tilt + (tilt_target - liftoff_tilt) * swing_blend(jnp.clip(phase / 0.8, 0.0, 1.0))[:, None])
@@ -392,6 +423,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     else:
         base = jnp.zeros((N_LEGS,), dtype)
         ankle_offset = base
+        offset_now = state.offset_m
         tilt_ref = jnp.zeros((N_LEGS, 2), dtype)
         pelvis_z, pelvis_vz = state.pelvis_z_m, state.pelvis_vz_m_s
         pelvis_target = state.pelvis_target_m
@@ -446,6 +478,6 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
         liftoff_tilt_rad=liftoff_tilt, seek_m=seek, base_m=base, pelvis_z_m=pelvis_z,
         pelvis_vz_m_s=pelvis_vz, pelvis_target_m=pelvis_target, swing_imu_weight=w_imu,
-        com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff,
+        com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff, offset_m=offset_now,
     )
     return corr, new_state
