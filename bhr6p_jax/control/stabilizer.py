@@ -22,8 +22,8 @@ than ``press_speed_m_s``.  A standing foot's reference is its ground
 the ground met; the pelvis height follows the mean of the two feet's grounds
 (a swinging foot's counted where it is heading), through a smooth filter.  A swinging foot aims at the ground
 predicted by the plane of the standing foot (its height and tilt extended to
-the planned footfall), rising to it early when it is higher and descending
-late when it is lower; if it finds no ground at the end of its swing it keeps
+the planned footfall), rising to it early when it is higher and following it
+as it travels when it is lower; if it finds no ground at the end of its swing it keeps
 going down at ``seek_speed_m_s`` (at most ``seek_limit_m``) until it does.  The
 plan's clock does not wait for it, so that descent is fast: a slow one leaves
 the double support shifting the weight onto a foot still in the air
