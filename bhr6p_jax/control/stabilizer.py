@@ -271,22 +271,20 @@ def no_correction(obs: Obs) -> Correction:
     return Correction(obs.wrench_des, z2, z2, z22, jnp.zeros((3,), dtype), z22, jnp.zeros((2,), dtype))
 
 
-def lowest_corner_z_m(body_quat, joint_pos_rad):
-    """(2,) height of each foot's lowest sole corner in the pelvis frame levelled by the IMU."""
-    q = body_quat / jnp.linalg.norm(body_quat)
-    level = kin.rot_z(-kin.quat_yaw_rad(q)) @ kin.quat_to_rot(q)
-    return jnp.stack([jnp.min((kin.sole_corners_fk(joint_pos_rad[leg], leg) @ level.T)[:, 2])
-                      for leg in range(N_LEGS)])
-
-
 def levelled_kinematics(body_quat, joint_pos_rad):
     """Ankle points, sole points and foot [pitch, roll] of both legs in the pelvis frame levelled
     by the IMU (its yaw removed): ``(ankle (2, 3), sole (2, 3), tilt (2, 2), trunk [pitch, roll])``."""
+    return _levelled(body_quat, joint_pos_rad)[:4]
+
+
+def _levelled(body_quat, joint_pos_rad):
+    """:func:`levelled_kinematics` and, from the same forward kinematics, the height (2,) of each
+    foot's lowest sole corner in that frame."""
     q = body_quat / jnp.linalg.norm(body_quat)
     rot = kin.quat_to_rot(q)
     level = kin.rot_z(-kin.quat_yaw_rad(q)) @ rot
     trunk_rpy = kin.rot_to_rpy(level)
-    ankles, soles, tilts = [], [], []
+    ankles, soles, tilts, lowest = [], [], [], []
     for leg in range(N_LEGS):
         a, f = kin.leg_fk(joint_pos_rad[leg], leg)
         a_w, f_w = level @ a, level @ f
@@ -294,7 +292,10 @@ def levelled_kinematics(body_quat, joint_pos_rad):
         soles.append(a_w - f_w[:, 2] * rc.ANKLE_TO_SOLE_M)
         rpy = kin.rot_to_rpy(f_w)
         tilts.append(jnp.stack([rpy[1], rpy[0]]))
-    return jnp.stack(ankles), jnp.stack(soles), jnp.stack(tilts), jnp.stack([trunk_rpy[1], trunk_rpy[0]])
+        corners = a + jnp.asarray(rc.SOLE_CORNERS_FOOT[leg], a.dtype) @ f.T  # kin.sole_corners_fk
+        lowest.append(jnp.min((corners @ level.T)[:, 2]))
+    return (jnp.stack(ankles), jnp.stack(soles), jnp.stack(tilts), jnp.stack([trunk_rpy[1], trunk_rpy[0]]),
+            jnp.stack(lowest))
 
 
 def _ground_height_at(z_m, tilt_rad, dx_m, dy_m):
@@ -317,7 +318,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     phase = jnp.asarray(plan_t.swing_phase, dtype)
     lift_h = jnp.asarray(plan_t.ankle_height_m, dtype)
     ankle_plan = jnp.asarray(plan_t.ankle_pos_m, dtype)
-    ankle_w, sole_w, foot_tilt, trunk_tilt = levelled_kinematics(
+    ankle_w, sole_w, foot_tilt, trunk_tilt, low = _levelled(
         obs.body_quat.astype(dtype), obs.joint_pos_rad.astype(dtype))
 
     # ---- contact flags -----------------------------------------------------------------
@@ -343,22 +344,18 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     ground_z, ground_tilt, seek = state.ground_z_m, state.ground_tilt_rad, state.seek_m
     liftoff_tilt = jnp.where((was & ~now)[:, None], ground_tilt, state.liftoff_tilt_rad)
     if cfg.terrain_on:
-        # The other foot is the height anchor while it has stood longer than this one.
+        # The other foot is the height anchor, only while it stands on a ground measured in its
+        # own stance: a foot still landing would pass its own reading's error on.
         other = jnp.array([1, 0])
-        # The anchor is the other foot, standing now on a ground already measured.
         anchored = now[other] & (contact_s[other] > tcfg.latch_s)
         # Heights are read at the feet's lowest sole corners, which are on the ground whether a
         # foot stands flat, peels off at the end of its stance or rocks on a stair's edge; the
         # sole centres are not (a rear foot on its toe, or a front foot on an edge, read the next
-        # foot's step centimetres off, and the error passed on from foot to foot).  Only the
-        # touchdown's first reading takes the landing foot's sole centre: landing heel first,
-        # its lowest corner pulled the reference onto the ground before the foot had rolled
-        # flat, a stiff landing; the readings after it, the foot rolling flat, take the corner.
-        low = lowest_corner_z_m(obs.body_quat.astype(dtype), obs.joint_pos_rad.astype(dtype))
-        est_first = ground_z[other] + sole_w[:, 2] - low[other]
+        # foot's step centimetres off, and the error passed on from foot to foot).  A heel-first
+        # landing reads its ground a little below the sole's centre; the press-speed limit below
+        # keeps that from becoming a stiff landing.
         est_z = ground_z[other] + low - low[other]
         est_z = jnp.clip(est_z, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
-        est_first = jnp.clip(est_first, ground_z[other] - tcfg.max_step_m, ground_z[other] + tcfg.max_step_m)
         est_tilt = jnp.clip(foot_tilt, -tcfg.max_tilt_rad, tcfg.max_tilt_rad)
         measuring = now & (contact_s <= tcfg.latch_s) & anchored
         a = 1.0 - math.exp(-dt_s / tcfg.filter_s)
