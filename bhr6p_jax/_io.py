@@ -1,15 +1,27 @@
-"""Atomic file writes: a kill leaves either the old file or the new one, never half of it."""
+"""Atomic writes: a kill leaves either the old file (or folder) or the new one, never half of it."""
 from __future__ import annotations
 
+import ctypes
 import os
+import shutil
 import tempfile
 from pathlib import Path
+from typing import Callable, Mapping
+
+from bhr6p_jax.config import ConfigError
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def atomic_write(path: str | Path, data: bytes) -> None:
@@ -27,4 +39,110 @@ def atomic_write(path: str | Path, data: bytes) -> None:
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        raise
+
+
+def _existing_ancestor(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_folder(path: str | Path, flag: str = "--out") -> None:
+    """Refuse, before any work is done, an output folder that is a file or cannot be made."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{flag}: {p} is a file, not a folder")
+    ancestor = _existing_ancestor(p if p.exists() else p.parent)
+    if not ancestor.is_dir():
+        raise ConfigError(f"{flag}: {ancestor} is a file, so {p} cannot be made")
+    # Writing is tried rather than read from the permission bits: those say nothing to root,
+    # nor about a read-only file system.
+    try:
+        probe = tempfile.mkdtemp(dir=ancestor, prefix=".bhr6p-probe-")
+        os.rmdir(probe)
+    except OSError as err:
+        raise ConfigError(f"{flag}: cannot write in {ancestor} ({err.strerror})") from None
+
+
+def check_out_dir(path: str | Path, overwrite: bool, flag: str = "--out",
+                  replaceable: Callable[[Path], bool] | None = None, what: str = "results") -> None:
+    """:func:`check_folder`, for a folder that :func:`write_folder` replaces as a whole.
+
+    Its parent must be writable too; a non-empty folder is refused unless ``overwrite``, and
+    then also unless ``replaceable(path)`` says that it holds ``what`` (so that ``--overwrite``
+    never replaces an unrelated folder).
+    """
+    p = Path(path)
+    check_folder(p, flag)
+    if p.is_dir():
+        check_folder(p.absolute().parent, flag)
+        try:
+            empty = next(p.iterdir(), None) is None
+        except OSError as err:
+            raise ConfigError(f"{flag}: {p} cannot be read ({err.strerror})") from None
+        if not empty:
+            if not overwrite:
+                raise ConfigError(f"{flag}: {p} is not empty (pass --overwrite to replace it)")
+            if replaceable is not None and not replaceable(p):
+                raise ConfigError(f"{flag}: {p} holds files that are not {what}'s; --overwrite replaces only "
+                                  f"{what}'s folder")
+
+
+_RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux ``renameat2``); False where the system cannot."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd = -100
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_folder(path: str | Path, files: Mapping[str, bytes]) -> None:
+    """Write ``files`` (name -> bytes) as the folder ``path``: all of them, or none.
+
+    They are written into a temporary folder beside ``path``, which then takes its place; an
+    existing ``path`` (checked by :func:`check_out_dir`) is swapped out in the same step where
+    the system allows it, else renamed aside just before, and removed only after.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.new-"))
+    try:
+        for name, data in files.items():
+            _write_file(tmp / name, data)
+        os.chmod(tmp, 0o777 & ~_umask())
+        _fsync_dir(tmp)
+        if not path.exists():
+            os.rename(tmp, path)
+        elif _exchange(tmp, path):
+            shutil.rmtree(tmp)  # the old folder, now under the temporary name
+        else:
+            old = path.with_name(f".{path.name}.old-{tmp.name.rsplit('-', 1)[-1]}")
+            os.rename(path, old)
+            os.rename(tmp, path)
+            shutil.rmtree(old)
+        _fsync_dir(path.parent)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise

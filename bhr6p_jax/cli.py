@@ -25,12 +25,13 @@ def _add_rollout(sub):
     p.add_argument("--batch", type=int, help="number of worlds")
     p.add_argument("--seconds", type=float, help="simulated seconds per world")
     p.add_argument("--seed", type=int, help="seed of the per-world keys")
-    p.add_argument("--speed-kmh", type=float, help="walking speed of the plan")
+    p.add_argument("--speed-kmh", type=float, help="walking speed of the plan (default 4.09, the paper's)")
     p.add_argument("--controller",
                    help="hierarchical (default) | paper (the hierarchy without the stabilizer and heading hold) "
                    "| spring_damper | position")
     p.add_argument("--trace-every", type=int, default=None, help="control steps per trace sample (with --out)")
     p.add_argument("--out", type=Path, help="folder for metrics.json, summary.json, traces.npz, config.yaml")
+    p.add_argument("--overwrite", action="store_true", help="replace an OUT that holds a rollout")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
@@ -124,12 +125,31 @@ def _overrides(args) -> dict:
     return out
 
 
+def _load_config(path: Path | None) -> dict:
+    """A config file's data, a terrain file it names taken from the file's folder."""
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax import terrain
+
+    if path is None:
+        return {}
+    data = config_lib.load_yaml(path)
+    run = data.get("run")
+    if isinstance(run, dict) and isinstance(run.get("terrain"), str):
+        data["run"] = {**run, "terrain": terrain.resolve(run["terrain"], path.parent)}
+    return data
+
+
 def _cmd_rollout(args) -> int:
     from bhr6p_jax import config as config_lib
     from bhr6p_jax.sim import runner
 
-    data = config_lib.load_yaml(args.config) if args.config else {}
-    cfg = config_lib.build(data, _overrides(args))
+    if args.overwrite and args.out is None:
+        raise config_lib.ConfigError("--overwrite: only with --out")
+    cfg = config_lib.build(_load_config(args.config), _overrides(args))
+    # Everything that can be refused is, before the minutes of compiling.
+    runner.terrain_spec(cfg.run.terrain)
+    if args.out is not None:
+        runner.check_out(args.out, args.overwrite)
     if args.out is not None and cfg.engine.trace_every == 0 and args.trace_every is None:
         cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
     result = runner.run(cfg, show_progress=not args.quiet)
@@ -149,11 +169,13 @@ def _cmd_reproduce(args) -> int:
     from bhr6p_jax._io import atomic_write
     from bhr6p_jax.report import figures
 
-    data = config_lib.load_yaml(args.config) if args.config else {}
+    from bhr6p_jax._io import check_folder
+
     overrides = {"run.batch": args.batch}
     if args.seconds is not None:
         overrides["run.seconds"] = args.seconds
-    base = config_lib.build(data, overrides)
+    base = config_lib.build(_load_config(args.config), overrides)
+    check_folder(args.out, "--out")
     results = reproduce.run(args.experiment, base, base.run.batch, args.out, show_progress=not args.quiet)
     figures.save_all(results, args.out)
     table = {
@@ -191,6 +213,7 @@ def _json_float(v):
 def _cmd_sweep(args) -> int:
     from bhr6p_jax import config as config_lib
     from bhr6p_jax import tune
+    from bhr6p_jax._io import check_folder
     from bhr6p_jax.tune import distributed
 
     if args.resume and args.overwrite:
@@ -218,13 +241,17 @@ def _cmd_sweep(args) -> int:
             return 1
         cluster = distributed.Processes()
     if args.dry_run:
-        d = tune.describe(tune.load(args.file, out=args.out))
+        sweep = tune.load(args.file, out=args.out)
+        check_folder(sweep.out, "--out" if args.out is not None else "out")
+        d = tune.describe(sweep)
         print(json.dumps(d) if args.json else tune.format_description(d))
         return 0
     try:
         sweep = tune.load(args.file, out=args.out)
+        if cluster is None or cluster.writer:
+            check_folder(sweep.out, "--out" if args.out is not None else "out")
         result = tune.run(sweep, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet,
-                          chunk_delay_s=args.chunk_delay_s, cluster=cluster)
+                          chunk_delay_s=args.chunk_delay_s, cluster=cluster, resume_needs_results=True)
     except BaseException as err:
         if cluster is None:
             raise
@@ -264,11 +291,17 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_tune(args) -> int:
     from bhr6p_jax import config as config_lib
+    from bhr6p_jax._io import check_folder
     from bhr6p_jax.tune import gradient
 
     if args.resume and args.overwrite:
         raise config_lib.ConfigError("--resume and --overwrite exclude each other")
     tune = gradient.load(args.file, out=args.out)
+    check_folder(tune.out, "--out" if args.out is not None else "out")
+    if args.resume and not (Path(tune.out) / gradient.CHECKPOINT).is_file():
+        # A resume that silently started over would hide a mistyped folder and cost a whole run.
+        raise config_lib.ConfigError(f"--resume: {Path(tune.out) / gradient.CHECKPOINT} does not exist, so there "
+                                     f"is nothing to resume (drop --resume to start)")
     result = gradient.run(tune, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet)
     if args.json:
         print(json.dumps(gradient.summary(result)))

@@ -2,7 +2,7 @@
 
 A config file is YAML with the sections ``run``, ``gait``, ``engine`` and
 ``controller`` (dotted parameter names, e.g. ``holding.z.k1: 2.0e6``).  Every
-section is optional; defaults are the paper's parameters.  Any unknown key, a
+section is optional; defaults are the paper's parameters and speed (4.09 km/h).  Any unknown key, a
 wrong type or a value out of range raises :class:`ConfigError` with one line
 that names the key.
 """
@@ -30,6 +30,14 @@ class ConfigError(ValueError):
 # card's memory is millions of worlds (benchmarks/RESULTS.md), and above its memory budget a
 # rollout runs in chunks: the bound guards against typing errors, not against memory.
 MAX_BATCH = 1 << 24
+MAX_SEED = 2**31 - 1
+# The paper's walking speed.  The planner's own default (GaitConfig) is slower; a run, from the
+# command line or a file, walks at the paper's speed unless gait.speed_kmh says otherwise.
+DEFAULT_SPEED_KMH = 4.09  # the largest seed a sweep or tuning file takes too
+
+# Every YAML file this package reads is a few kilobytes; a larger one is a wrong file, refused
+# by its size before it is read and parsed.
+MAX_FILE_BYTES = 4 << 20
 
 
 @dataclass(frozen=True)
@@ -42,13 +50,13 @@ class RunSettings:
 
     def validate(self):
         if not (0.0 < self.seconds <= 600.0):
-            raise ValueError("seconds must be in (0, 600]")
+            raise ValueError(f"run.seconds: must be in (0, 600], got {self.seconds:g}")
         if not (1 <= self.batch <= MAX_BATCH):
-            raise ValueError(f"batch must be in [1, {MAX_BATCH}]")
-        if self.seed < 0:
-            raise ValueError("seed must be >= 0")
+            raise ValueError(f"run.batch: must be in [1, {MAX_BATCH}], got {self.batch}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"run.seed: must be in [0, {MAX_SEED}], got {self.seed}")
         if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}")
+            raise ValueError(f"run.controller: must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
 
 
 def _yaml11_number(value):
@@ -87,8 +95,11 @@ def _coerce(value: Any, typ: Any, key: str):
     raise ConfigError(f"{key}: unsupported setting type")
 
 
-def from_mapping(cls, mapping: Any, prefix: str, base=None):
-    """Build dataclass ``cls`` from ``mapping`` over ``base`` (or defaults)."""
+def from_mapping(cls, mapping: Any, prefix: str, base=None, hidden: tuple[str, ...] = ()):
+    """Build dataclass ``cls`` from ``mapping`` over ``base`` (or defaults).
+
+    ``hidden`` fields are set by the program, not by a file: they are not listed as known keys.
+    """
     if mapping is None:
         mapping = {}
     if not isinstance(mapping, Mapping):
@@ -98,8 +109,8 @@ def from_mapping(cls, mapping: Any, prefix: str, base=None):
     kwargs = {}
     for key, value in mapping.items():
         full = f"{prefix}.{key}" if prefix else str(key)
-        if key not in names:
-            raise ConfigError(f"unknown key '{full}' (known: {', '.join(sorted(names))})")
+        if key not in names or key in hidden:
+            raise ConfigError(f"unknown key '{full}' (known: {', '.join(sorted(names - set(hidden)))})")
         sub_base = getattr(base, key) if base is not None else None
         if dataclasses.is_dataclass(hints[key]):
             kwargs[key] = from_mapping(hints[key], value, full, sub_base)
@@ -111,9 +122,14 @@ def from_mapping(cls, mapping: Any, prefix: str, base=None):
         try:
             validate()
         except ValueError as err:
-            msg = str(err)
+            msg = _user_names(str(err), cls.__name__, prefix)
             raise ConfigError(f"{prefix}: {msg}" if prefix and not msg.startswith(prefix) else msg) from None
     return obj
+
+
+def _user_names(msg: str, class_name: str, prefix: str) -> str:
+    """A validator's ``GaitConfig.speed_kmh`` as the file's key, ``gait.speed_kmh``."""
+    return msg.replace(f"{class_name}.", f"{prefix}.") if prefix else msg
 
 
 @dataclass(frozen=True)
@@ -127,18 +143,46 @@ class RunConfig:
 SECTIONS = ("run", "gait", "engine", "controller")
 
 
-def load_yaml(path: str | Path) -> dict:
+def read_text(path: str | Path, what: str = "config file") -> str:
+    """The text of a small UTF-8 file, or :class:`ConfigError` saying in one line why not.
+
+    The error names the file, never its contents (a wrong file may hold anything).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{what} {p} is a folder, not a file")
+    if not p.is_file():
+        raise ConfigError(f"{what} not found: {p}" if not p.exists() else f"{what} {p} is not a regular file")
+    try:
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(f"{what} {p} has {size / 2**20:.1f} MiB, more than a YAML file of "
+                              f"this kind ever needs ({MAX_FILE_BYTES >> 20} MiB at most)")
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{what} {p} cannot be read ({err.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {p} is not a text file (expected UTF-8 YAML)") from None
+    if "\x00" in text:
+        raise ConfigError(f"{what} {p} is not a text file (it holds NUL bytes)")
+    return text
+
+
+def load_yaml(path: str | Path, what: str = "config file") -> dict:
     import yaml
 
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"config file not found: {p}")
+    text = read_text(p, what)
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         line = getattr(getattr(err, "problem_mark", None), "line", None)
         where = f" (line {line + 1})" if line is not None else ""
         raise ConfigError(f"{p}: not valid YAML{where}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: nested too deeply to be a {what}") from None
     if data is None:
         return {}
     if not isinstance(data, Mapping):
@@ -164,11 +208,12 @@ def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -
         section, _, name = key.partition(".")
         merged[section][name] = value
     run = from_mapping(RunSettings, merged["run"], "run")
+    merged["gait"].setdefault("speed_kmh", DEFAULT_SPEED_KMH)
     gait = from_mapping(GaitConfig, merged["gait"], "gait")
     for derived, source in (("control_dt_s", "gait.control_dt_s"), ("walk_start_s", "gait.stand_s and gait.ramp_steps")):
         if derived in merged["engine"]:
             raise ConfigError(f"engine.{derived} is not set directly: it follows {source}")
-    engine = from_mapping(EngineConfig, merged["engine"], "engine")
+    engine = from_mapping(EngineConfig, merged["engine"], "engine", hidden=("control_dt_s", "walk_start_s"))
     ctrl = merged["controller"]
     if not isinstance(ctrl, Mapping):
         raise ConfigError("controller: expected a mapping of dotted parameter names to values")
@@ -193,6 +238,9 @@ def check_controller_overrides(ctrl: Mapping[str, Any]) -> dict[str, Any]:
             value = [_yaml11_number(v) for v in value]
         else:
             value = _yaml11_number(value)
+        # NumPy takes true as 1.0: a boolean is a mistake here, as it is for every number
+        if isinstance(value, bool) or (isinstance(value, list) and any(isinstance(v, bool) for v in value)):
+            raise ConfigError(f"{key}: expected a number or a list of numbers, got {value!r}")
         try:
             arr = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):

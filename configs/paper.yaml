@@ -1,8 +1,8 @@
 # The paper's parameters and the robot/gait settings of bhr6p_jax.
 # Holding z uses the paper's DSD values (K1 = 2e6 N/m, D1 = 1500 N s/m, K2 = 20 N/m,
 # D2 = 20000 N s/m; SI units); the other axes keep the paper's ratios (see `bhr6p params`).
-# Every key is optional: the built-in defaults are these values, except that the
-# built-in walking speed is 3 km/h (here the paper's 4.09 km/h).
+# Every key is optional: the built-in defaults of a run are these values, the paper's
+# walking speed of 4.09 km/h included.
 run:
   seconds: 10.0
   batch: 8

@@ -19,7 +19,7 @@ def _cli(*args, cwd=None):
 
 def test_defaults_build():
     cfg = config_lib.build({})
-    assert cfg.gait == GaitConfig()
+    assert cfg.gait == GaitConfig(speed_kmh=4.09)  # the paper's speed, not the planner's default
     assert cfg.run.controller == "hierarchical"
 
 

@@ -228,7 +228,7 @@ class Terrain:
     Stairs and plates are the courses of :mod:`bhr6p_jax.terrain.course`, sampled on the grid
     (exact for plates, whose faces are planes; a riser becomes a face one cell wide); rough
     ground is :mod:`bhr6p_jax.terrain.rough`'s wave field on the same grid.  One collision
-    function (sphere-heightfield) serves every kind, which keeps the program small.
+    function (capsule-heightfield) serves every kind, which keeps the program small.
     """
 
     model: Any  # mujoco.MjModel
@@ -538,7 +538,7 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
             outer = jax.jit(jax.vmap(inner, in_axes=(in_axes, 0, 0, 0)))
             what = "with" if pcfg.stabilizer.on else "without"
             first = next(take for p_, take in chunks if p_ == pi)
-            with progress.phase(f"compiling the envelope's rollout ({chunk} worlds x {options.seconds:g} s, "
+            with progress.compiling(f"the envelope's rollout ({chunk} worlds x {options.seconds:g} s, "
                                 f"{what} the stabilizer)", show_progress) as c:
                 _COMPILED[(cache_key, chunk, pcfg)] = outer.lower(*chunk_args(first)).compile()
             compile_s += c["seconds"]

@@ -109,10 +109,12 @@ class _Report:
         self.page.h2("Sweep")
         self.page.p(f"{len(rows)} candidates, each on {self.f.files['sweep.yaml'].get('worlds')} worlds of "
                     f"{self.f.files['sweep.yaml'].get('seconds')} s on {self.f.files['sweep.yaml'].get('terrain')}; "
-                    "score = weighted p95 impact peak (body weights) + weighted fall rate; lower is better.")
+                    "score = weighted p95 impact peak (body weights) + weighted share of worlds that fell or "
+                    "diverged; lower is better.")
         top = rows[:5]
-        self.page.table(["rank", "candidate", "score", "fall rate", "impact p95 [body weights]", "feasible", *columns],
-                        [[i + 1, r["candidate"], r["score"], r["fall_rate"] + r["diverged"], r["impact_peak_bw_p95"],
+        self.page.table(["rank", "candidate", "score", "fall rate", "diverged", "impact p95 [body weights]",
+                         "feasible", *columns],
+                        [[i + 1, r["candidate"], r["score"], r["fall_rate"], r["diverged"], r["impact_peak_bw_p95"],
                           r["feasible"], *(r[c] for c in columns)] for i, r in enumerate(top)])
         self.data["summary"] = {"candidates": len(rows), "best": dict(top[0]) if top else None, "top": top}
         self.folder_impacts = {"sweep candidates (p95 of each)": np.array([r["impact_peak_bw_p95"] for r in rows])}

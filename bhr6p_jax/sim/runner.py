@@ -23,7 +23,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from bhr6p_jax import progress
-from bhr6p_jax._io import atomic_write
 from bhr6p_jax.config import ConfigError, RunConfig
 from bhr6p_jax.sim import engine, sharding
 
@@ -184,13 +183,13 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
     batch, secs, n_dev = cfg.run.batch, cfg.run.seconds, mesh.size
     budget = sharding.memory_budget_bytes(mesh) if memory_budget_bytes is None else memory_budget_bytes
     chunk = sharding.padded(batch, n_dev)
-    label = f"compiling rollout ({batch} worlds x {secs:g} s" + (f" on {n_dev} devices)" if n_dev > 1 else ")")
+    label = f"rollout ({batch} worlds x {secs:g} s" + (f" on {n_dev} devices)" if n_dev > 1 else ")")
     compile_s = 0.0
 
     def compile_for(size: int, text: str):
         nonlocal compile_s
         example = sharding.place(sharding.select(args, axes, sharding.padded_index(batch, size)), axes, mesh)
-        with progress.phase(text, show_progress) as c:
+        with progress.compiling(text, show_progress) as c:
             program = fn.lower(*example).compile()
         compile_s += c["seconds"]
         return program, sharding.measure(program, example, axes, mesh, budget)
@@ -207,7 +206,7 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
     probe = sharding.PROBE_WORLDS_PER_DEVICE * n_dev
     estimated_from = None
     if chunk > probe:
-        probe_program, probe_plan = compile_for(probe, f"compiling rollout ({probe} worlds x {secs:g} s) "
+        probe_program, probe_plan = compile_for(probe, f"rollout ({probe} worlds x {secs:g} s) "
                                                        f"to measure its memory")
         whole = probe_plan.scaled(chunk)
         estimated_from = probe
@@ -218,13 +217,13 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
         else:
             del probe_program
             compiled, measured = compile_for(chunk, label if whole.fits else
-                                             f"compiling rollout in chunks of {chunk} worlds")
+                                             f"rollout in chunks of {chunk} worlds")
     else:
         compiled, whole = compile_for(chunk, label)
         measured = whole
     while not measured.fits:
         chunk = smaller_chunk(measured, chunk)
-        compiled, measured = compile_for(chunk, f"compiling rollout in chunks of {chunk} worlds")
+        compiled, measured = compile_for(chunk, f"rollout in chunks of {chunk} worlds")
     starts = range(0, batch, chunk)
     parts = []
     with progress.phase("simulating" + (f" ({len(starts)} chunks of {chunk} worlds)" if len(starts) > 1 else ""),
@@ -332,27 +331,49 @@ def _json_ready(v):
     return v.item()
 
 
+def is_rollout_folder(path: Path) -> bool:
+    """Whether ``path`` holds what :func:`save` writes (its ``result.json`` says so)."""
+    try:
+        return json.loads((Path(path) / "result.json").read_text()).get("kind") == "rollout"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def check_out(out: Path, overwrite: bool = False) -> None:
+    """Refuse an ``--out`` that :func:`save` would fail on or that would lose files, before any work.
+
+    A non-empty folder is replaced only with ``overwrite`` and only if it is a rollout's.
+    """
+    from bhr6p_jax._io import check_out_dir
+
+    check_out_dir(out, overwrite, "--out", replaceable=is_rollout_folder, what="a rollout")
+
+
 def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
+    """Write the rollout folder ``out``: every file, or (interrupted) none, over what was there."""
     import io
 
     import yaml
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from bhr6p_jax._io import write_folder
+
     metrics = {k: _json_ready(v) for k, v in result.metrics.items()}
     metrics.update({f"terrain.{k}": _json_ready(v) for k, v in result.terrain.items()})
-    atomic_write(out / "metrics.json", json.dumps(metrics).encode())
-    atomic_write(out / "summary.json", json.dumps(summary, indent=2).encode())
     resolved = {
         "run": dataclasses.asdict(cfg.run),
         "gait": dataclasses.asdict(cfg.gait),
         "engine": {k: v for k, v in dataclasses.asdict(cfg.engine).items() if k not in ("control_dt_s", "walk_start_s")},
         "controller": dict(cfg.controller),
     }
-    atomic_write(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False).encode())
+    files = {
+        "metrics.json": json.dumps(metrics).encode(),
+        "summary.json": json.dumps(summary, indent=2).encode(),
+        "config.yaml": yaml.safe_dump(resolved, sort_keys=False).encode(),
+    }
     if result.traces:
         buf = io.BytesIO()
         np.savez_compressed(buf, **result.traces)
-        atomic_write(out / "traces.npz", buf.getvalue())
-    stamp = {"kind": "rollout", "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    atomic_write(out / "result.json", json.dumps(stamp).encode())
+        files["traces.npz"] = buf.getvalue()
+    # result.json last: it marks the folder as a rollout's (check_out replaces only such a folder)
+    files["result.json"] = json.dumps({"kind": "rollout", "time": time.strftime("%Y-%m-%dT%H:%M:%S")}).encode()
+    write_folder(out, files)

@@ -36,6 +36,7 @@ from bhr6p_jax.terrain.spec import (
     TerrainSpecError,
     load_spec,
     parse_spec,
+    resolve,
 )
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "piece_geom_names",
     "platform_angle_deg",
     "platform_motion",
+    "resolve",
     "sample_worlds",
     "set_world",
     "terrain_height",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -346,24 +347,63 @@ def hfield_shape(p: RoughParams) -> tuple[int, int]:
     return (int(round(p.width_m / p.resolution_m)) + 1, int(round(p.length_m / p.resolution_m)) + 1)
 
 
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+FILE_SUFFIXES = (".yaml", ".yml")
+
+
+def is_file_name(name_or_path: str | Path) -> bool:
+    """Whether a terrain setting names a file (a ``.yaml`` path) rather than a course of CONFIG_DIR."""
+    return isinstance(name_or_path, Path) or str(name_or_path).lower().endswith(FILE_SUFFIXES)
+
+
+def resolve(name_or_path: str, base: str | Path | None) -> str:
+    """A terrain setting written in a file in folder ``base``: a relative ``.yaml`` path is taken
+    from that folder (as an absolute path), a course name is left as it is."""
+    text = str(name_or_path)
+    if base is None or not is_file_name(text) or Path(text).is_absolute():
+        return text
+    return str((Path(base) / text).resolve())
+
+
 def load_spec(name_or_path: str | Path) -> TerrainSpec:
-    """A spec from ``configs/terrain/NAME.yaml`` (a bare name) or from a YAML file path."""
+    """A spec from ``configs/terrain/NAME.yaml`` (a bare name) or from a ``.yaml`` file path.
+
+    A name holds no path separator and no ``..``, and anything else that is not a ``.yaml``
+    file is refused unread, so a wrong setting never reads (nor quotes) some other file.
+    """
     import yaml
 
+    from bhr6p_jax.config import read_text
+
     text = str(name_or_path)
-    is_path = isinstance(name_or_path, Path) or text.endswith((".yaml", ".yml")) or "/" in text
-    path = Path(text) if is_path else CONFIG_DIR / f"{text}.yaml"
-    if not path.is_file():
-        if is_path:
+    if is_file_name(name_or_path):
+        path = Path(text)
+        if not path.exists():
             raise TerrainSpecError(f"terrain file not found: {path}")
+    else:
         known = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
-        raise TerrainSpecError(f"unknown terrain '{text}' (known: {', '.join(known)})")
+        if not _NAME.fullmatch(text) or ".." in text:
+            raise TerrainSpecError(
+                f"terrain {text!r}: neither a course name (no '/' or '..'; known: {', '.join(known)}) "
+                f"nor a file ending in .yaml")
+        path = CONFIG_DIR / f"{text}.yaml"
+        if not path.is_file():
+            raise TerrainSpecError(f"unknown terrain '{text}' (known: {', '.join(known)})")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(read_text(path, "terrain file"))
+    except ConfigError as err:
+        raise TerrainSpecError(str(err)) from None
     except yaml.YAMLError as err:
         line = getattr(getattr(err, "problem_mark", None), "line", None)
         at = f" (line {line + 1})" if line is not None else ""
         raise TerrainSpecError(f"{path.name}: not valid YAML{at}") from None
+    except RecursionError:
+        raise TerrainSpecError(f"{path.name}: nested too deeply to be a terrain file") from None
+    if data is None:
+        raise TerrainSpecError(f"terrain file {path} is empty (expected a mapping with a kind: "
+                               f"{', '.join(KINDS)})")
+    if not isinstance(data, Mapping):
+        raise TerrainSpecError(f"{path.name}: expected a mapping with a kind ({', '.join(KINDS)}) at the top level")
     try:
         return parse_spec(data, where="terrain")
     except TerrainSpecError as err:

@@ -257,8 +257,13 @@ def _worlds(data, key, default_worlds, default_seconds, default_seed) -> Worlds:
     return w
 
 
-def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = None) -> Tune:
-    """Validate a loaded tuning file; one-line :class:`ConfigError` naming the key otherwise."""
+def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = None,
+          base: str | Path | None = None) -> Tune:
+    """Validate a loaded tuning file; one-line :class:`ConfigError` naming the key otherwise.
+
+    ``base`` is the file's folder: a terrain file it names is taken from there.
+    """
+    from bhr6p_jax import terrain as terrain_lib
     from bhr6p_jax.sim import runner
 
     if not isinstance(data, Mapping):
@@ -280,10 +285,12 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
     terrain = data.get("terrain", "flat")
     if not isinstance(terrain, str):
         raise ConfigError(f"terrain: expected a name or a file, got {terrain!r}")
+    terrain = terrain_lib.resolve(terrain, base)
     try:
         runner.terrain_spec(terrain)
     except ConfigError as err:
-        raise ConfigError(f"terrain: {err}") from None
+        msg = str(err)
+        raise ConfigError(msg if msg.startswith("terrain") else f"terrain: {msg}") from None
     speed = sweep_lib._number(data.get("speed_kmh", 4.09), "speed_kmh")
     iterations = sweep_lib._integer(data.get("iterations", 20), "iterations", 1, 100_000)
     train = _worlds(data, "train", 8, 3.0, 100)
@@ -337,9 +344,7 @@ def load(path: str | Path, out: str | Path | None = None) -> Tune:
     from bhr6p_jax import config as config_lib
 
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"tuning file not found: {p}")
-    return parse(config_lib.load_yaml(p), name=p.stem, out=out)
+    return parse(config_lib.load_yaml(p, "tuning file"), name=p.stem, out=out, base=p.parent)
 
 
 # -- the parameter map -----------------------------------------------------------------------
@@ -544,7 +549,7 @@ class _Evaluator:
         self.worlds = worlds.worlds
         cfg = tune.run_config(worlds)
         self.compiled, self.args, self.axes, self.mesh = sweep_lib.compiled_rollout(
-            cfg, show, f"compiling {label} rollout ({worlds.worlds} worlds x {worlds.seconds:g} s)")
+            cfg, show, f"{label} rollout ({worlds.worlds} worlds x {worlds.seconds:g} s)")
 
     def _args_for(self, leaves: Mapping[str, np.ndarray]):
         import jax
@@ -710,7 +715,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     key = ("gradient", tune.axes, tune.terrain, tune.speed_kmh, tune.train.worlds, tune.train.seconds,
            tune.gradient)
     if key not in _COMPILED:
-        with progress.phase(f"compiling {tune.gradient.mode}-mode gradient ({tune.train.worlds} worlds x "
+        with progress.compiling(f"{tune.gradient.mode}-mode gradient ({tune.train.worlds} worlds x "
                             f"{tune.train.seconds:g} s, {len(tune.axes)} parameters)", show_progress):
             _COMPILED[key] = f.lower(z, weights, *args0).compile()
     compiled = _COMPILED[key]
@@ -876,7 +881,7 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
             # The sweep's program for this many worlds (the held-out one where the shapes agree).
             compiled = sweep_lib._compiled(
                 sweep_lib.program_key(cfg, n, mesh), fn, args, show_progress,
-                f"compiling CMA-ES rollout ({pop} x {per} worlds x {tune.train.seconds:g} s)")
+                f"CMA-ES rollout ({pop} x {per} worlds x {tune.train.seconds:g} s)")
         out = compiled(*args)
         met = {k: np.asarray(v)[:pop * per] for k, v in jax.block_until_ready(out.metrics)._asdict().items()}
         scores = [sweep_lib.candidate_metrics({k: v[cand_idx == c] for k, v in met.items()}, tune.objective)["score"]

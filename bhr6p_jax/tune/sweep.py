@@ -262,8 +262,10 @@ def tunable_leaves(controller: str) -> dict[str, np.ndarray]:
 def _parse_axes(spec, leaves: Mapping[str, np.ndarray], method: str, controller: str) -> list[Axis]:
     from bhr6p_jax.control.params import BOUNDS
 
-    if not isinstance(spec, Mapping) or not spec:
+    if not isinstance(spec, Mapping):
         raise ConfigError("parameters: expected a mapping of dotted parameter names to ranges or value lists")
+    if not spec:
+        raise ConfigError("parameters: empty; name at least one parameter (`bhr6p params` lists them)")
     axes: list[Axis] = []
     taken: dict[str, dict[int | None, str]] = {}  # leaf -> element -> the entry that sweeps it
     for name, item in spec.items():
@@ -365,13 +367,16 @@ def _list_axis(key, name, leaf, index, default, item, bounds_of) -> Axis:
     return Axis(name, leaf, index, int(default.size) if vector else 1, values=tuple(values))
 
 
-def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None = None) -> Sweep:
+def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None = None,
+          base: str | Path | None = None) -> Sweep:
     """Validate a loaded sweep file.  ``name`` names the default ``out`` folder; ``out`` overrides it.
+    ``base`` is the file's folder: a terrain file it names is taken from there.
 
     Raises:
       ConfigError: one line naming the key, for an unknown key or parameter name (with the
         closest names), reversed bounds, bounds outside BOUNDS, an unknown method, a bad value.
     """
+    from bhr6p_jax import terrain as terrain_lib
     from bhr6p_jax.config import CONTROLLERS
     from bhr6p_jax.sim import runner
 
@@ -407,10 +412,12 @@ def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None =
     terrain = data.get("terrain", "flat")
     if not isinstance(terrain, str):
         raise ConfigError(f"terrain: expected a name or a file, got {terrain!r}")
+    terrain = terrain_lib.resolve(terrain, base)
     try:
         runner.terrain_spec(terrain)
     except ConfigError as err:
-        raise ConfigError(f"terrain: {err}") from None
+        msg = str(err)
+        raise ConfigError(msg if msg.startswith("terrain") else f"terrain: {msg}") from None
     speed = _number(data.get("speed_kmh", 4.09), "speed_kmh")
     objective = _parse_objective(data.get("objective") or {})
     chunk = _integer(data.get("chunk_worlds", 8), "chunk_worlds", 1, 1_000_000)
@@ -449,9 +456,7 @@ def load(path: str | Path, out: str | Path | None = None) -> Sweep:
     from bhr6p_jax import config as config_lib
 
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"sweep file not found: {p}")
-    return parse(config_lib.load_yaml(p), name=p.stem, out=out)
+    return parse(config_lib.load_yaml(p, "sweep file"), name=p.stem, out=out, base=p.parent)
 
 
 # -- candidates ------------------------------------------------------------------------------
@@ -602,10 +607,14 @@ def _diff_key(a, b, prefix="") -> str | None:
     return None if a == b else (prefix[:-1] or "sweep")
 
 
-def _existing_rows(sweep: Sweep, out: Path, resume: bool, overwrite: bool, expected: list[str]) -> dict[int, str]:
+def _existing_rows(sweep: Sweep, out: Path, resume: bool, overwrite: bool, expected: list[str],
+                   needs_results: bool = False) -> dict[int, str]:
     import yaml
 
     table, saved = out / RESULTS_CSV, out / "sweep.yaml"
+    if resume and needs_results and not table.is_file():
+        # A resume that silently started over would hide a mistyped folder and cost a whole sweep.
+        raise ConfigError(f"--resume: {table} does not exist, so there is nothing to resume (drop --resume to start)")
     if not resume:
         if table.exists() and not overwrite:
             raise ConfigError(f"out: {table} exists (pass --resume to continue or --overwrite to start over)")
@@ -785,7 +794,7 @@ def _compiled(key, fn, args, show: bool, label: str):
     from bhr6p_jax import progress
 
     if key not in _COMPILED:
-        with progress.phase(label, show):
+        with progress.compiling(label, show):
             _COMPILED[key] = fn.lower(*args).compile()
     return _COMPILED[key]
 
@@ -848,13 +857,15 @@ class SweepResult:
 
 
 def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progress: bool = True,
-        chunk_delay_s: float = 0.0, cluster=None) -> SweepResult:
+        chunk_delay_s: float = 0.0, cluster=None, resume_needs_results: bool = False) -> SweepResult:
     """Run (or finish, with ``resume``) the sweep; write the results folder; return the ranking.
 
     Chunks hold ``chunk_worlds`` rounded up to a multiple of the local device count and are
     split over the local devices.  ``cluster`` (:mod:`bhr6p_jax.tune.distributed`) shares
     the chunks among processes; only its writer (process 0) writes files.
     ``chunk_delay_s`` waits after each chunk's rows are written (to test interruption).
+    ``resume_needs_results`` refuses a ``resume`` of a folder without a results table (the
+    command line's ``--resume``; a library caller may resume whatever is there).
     """
     import jax
     import yaml
@@ -874,7 +885,8 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
     out = Path(sweep.out)
     cands = candidates(sweep)
     col_strings = [",".join(_fmt(v) for v in _column_values(sweep, c)) for c in cands]
-    lines = dict(cluster.agree(lambda: sorted(_existing_rows(sweep, out, resume, overwrite, col_strings).items())))
+    lines = dict(cluster.agree(lambda: sorted(_existing_rows(sweep, out, resume, overwrite, col_strings,
+                                                             resume_needs_results).items())))
     head = header(sweep)
     table = out / RESULTS_CSV
     if cluster.writer:
@@ -902,7 +914,7 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
         tc = time.perf_counter()
         on = f" on {mesh.size} devices" if mesh.size > 1 else ""
         compiled = _compiled(key, fn, first, show_progress,
-                             f"compiling rollout ({chunk_worlds} worlds x {sweep.seconds:g} s{on})")
+                             f"rollout ({chunk_worlds} worlds x {sweep.seconds:g} s{on})")
         compile_s = time.perf_counter() - tc
         empty = {k: np.zeros(v.shape, v.dtype) for k, v in compiled.out_info.metrics._asdict().items()}
 
@@ -976,8 +988,10 @@ def format_top(result: SweepResult, n: int = TOP_N) -> str:
     def f(v, fmt):
         return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
-    head = ["rank", "cand", "score", "fall rate [95 % CI]", "impact p95", "speed", *result.columns]
-    units = ["", "", "", "", "body wt", "km/h", *([""] * len(result.columns))]
+    # Diverged worlds neither fell nor stood: a column of their own, and failures in the score
+    # (and in max_fall_rate) as falls are, so a candidate that diverged everywhere shows it.
+    head = ["rank", "cand", "score", "fall rate [95 % CI]", "diverged", "impact p95", "speed", *result.columns]
+    units = ["", "", "", "", "", "body wt", "km/h", *([""] * len(result.columns))]
     body = []
     for i, r in enumerate(result.rows[:n], 1):
         body.append([
@@ -985,6 +999,7 @@ def format_top(result: SweepResult, n: int = TOP_N) -> str:
             str(r["candidate"]),
             f(r["score"], ".4g") + ("" if r["feasible"] else " (x)"),
             f"{r['fall_rate']:.2f} [{r['fall_rate_lo']:.2f}, {r['fall_rate_hi']:.2f}]",
+            f(r["diverged"], ".2f"),
             f(r["impact_peak_bw_p95"], ".3f"),
             f(r["speed_kmh_mean"], ".2f"),
             *(f(r[c], ".4g") for c in result.columns),
@@ -992,5 +1007,6 @@ def format_top(result: SweepResult, n: int = TOP_N) -> str:
     widths = [max(len(x) for x in col) for col in zip(head, units, *body)]
     lines = ["  ".join(x.rjust(w) for x, w in zip(row, widths)) for row in [head, units, *body]]
     lines.append(f"{result.completed} of {result.candidates} candidates in {result.table}"
-                 + ("; (x) = violates max_fall_rate" if any(not r["feasible"] for r in result.rows[:n]) else ""))
+                 + ("; (x) = falls and diverged worlds above max_fall_rate"
+                    if any(not r["feasible"] for r in result.rows[:n]) else ""))
     return "\n".join(lines)
