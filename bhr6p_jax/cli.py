@@ -96,6 +96,20 @@ def _add_report(sub):
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
+def _add_render(sub):
+    p = sub.add_parser("render", help="a video of one world of a rollout folder, rendered offscreen")
+    p.add_argument("results", type=Path, help="rollout folder (bhr6p rollout --out), with traces.npz")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--world", type=int, help="the world to show (default: the worst)")
+    which.add_argument("--worst", action="store_true", help="the worst world: the first fall, else the largest impact")
+    p.add_argument("--out", type=Path, help="walk.gif (default RESULTS/walk.gif) or walk.mp4 (needs imageio)")
+    p.add_argument("--fps", type=float, default=None, help="frames per second (default 25, at most the trace rate)")
+    p.add_argument("--width", type=int, default=None, help="pixels (default 480)")
+    p.add_argument("--height", type=int, default=None, help="pixels (default 360)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
 def build_parser():
     parser = _Parser(prog="bhr6p", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -105,6 +119,7 @@ def build_parser():
     _add_sweep(sub)
     _add_tune(sub)
     _add_report(sub)
+    _add_render(sub)
     return parser
 
 
@@ -326,8 +341,52 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_render(args) -> int:
+    import numpy as np
+
+    from bhr6p_jax import progress
+    from bhr6p_jax._io import atomic_write, check_folder
+    from bhr6p_jax.report import analysis, folder as folder_lib, video
+
+    kind = folder_lib.detect(args.results)
+    if kind != "rollout":
+        raise folder_lib.ReportError(f"{args.results}: a {kind} folder; render takes a rollout folder "
+                                     "(bhr6p rollout --out DIR)")
+    f = folder_lib.load(args.results)
+    traces, metrics = f.files.get("traces"), f.files["metrics"]
+    if traces is None:
+        raise folder_lib.ReportError(f"{args.results}: no traces.npz to render (bhr6p rollout --out traces)")
+    if f.config is None:
+        raise folder_lib.ReportError(f"{args.results}: config.yaml is missing, so the terrain cannot be rebuilt")
+    worlds = int(np.asarray(traces["time_s"]).shape[0])
+    if args.world is not None and not 0 <= args.world < worlds:
+        raise folder_lib.ReportError(f"--world: expected 0 to {worlds - 1} (the folder has {worlds} worlds)")
+    world = args.world if args.world is not None else analysis.typical_and_worst(metrics)[1]
+    out = args.out if args.out is not None else args.results / "walk.gif"
+    fps = video.FPS if args.fps is None else args.fps
+    width = video.WIDTH if args.width is None else args.width
+    height = video.HEIGHT if args.height is None else args.height
+    video.check_options(out, fps, width, height)
+    check_folder(out.parent, "--out")
+    time_s = np.asarray(traces["time_s"][world])
+    trace_fps = (time_s.size - 1) / float(time_s[-1] - time_s[0]) if time_s.size > 1 else fps
+    fps = min(fps, trace_fps)
+    with progress.phase(f"rendering world {world} ({width} x {height} at {fps:g} fps)", not args.quiet):
+        frames, times, reason = video.render_world(f.config, traces, metrics, world, fps, width, height)
+    if frames is None:
+        sys.stderr.write(f"error: {reason}\n")
+        return 1
+    atomic_write(out, video.encode(frames, fps, out.suffix.lower()))
+    summary = {"video": str(out), "world": int(world), "frames": int(frames.shape[0]), "fps": fps,
+               "width": width, "height": height, "fallen": bool(metrics["fallen"][world]),
+               "fall_time_s": float(metrics["fall_time_s"][world]) if metrics["fallen"][world] else None}
+    print(json.dumps(summary) if args.json else
+          f"{out}: world {world}, {summary['frames']} frames at {fps:g} fps ({width} x {height})")
+    return 0
+
+
 COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd_params, "sweep": _cmd_sweep,
-            "tune": _cmd_tune, "report": _cmd_report}
+            "tune": _cmd_tune, "report": _cmd_report, "render": _cmd_render}
 
 
 def _report_failure(err: BaseException) -> int:

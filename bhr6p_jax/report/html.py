@@ -1,4 +1,4 @@
-"""One self-contained HTML page: inline CSS, images as base64 PNG data URIs, no scripts."""
+"""One self-contained HTML page: inline CSS, images as base64 PNG (or GIF) data URIs, no scripts."""
 from __future__ import annotations
 
 import base64
@@ -56,10 +56,12 @@ class Page:
         body = "".join("<tr>" + "".join(f"<td>{html.escape(fmt(x))}</td>" for x in r) + "</tr>" for r in rows)
         self.parts.append(f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>")
 
-    def image(self, png: Path, alt: str, caption: str = ""):
-        data = base64.b64encode(Path(png).read_bytes()).decode("ascii")
+    def image(self, path: Path, alt: str, caption: str = ""):
+        """A PNG, or an animated GIF, embedded."""
+        mime = "image/gif" if Path(path).suffix.lower() == ".gif" else "image/png"
+        data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
         cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
-        self.parts.append(f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">{cap}</figure>')
+        self.parts.append(f'<figure><img src="data:{mime};base64,{data}" alt="{html.escape(alt)}">{cap}</figure>')
 
     def render(self) -> str:
         return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from bhr6p_jax.report import analysis, envelope as envelope_lib, folder as folder_lib
+from bhr6p_jax.report import analysis, envelope as envelope_lib, folder as folder_lib, snapshots
 from bhr6p_jax.report.html import Page
 
 
@@ -395,9 +395,38 @@ class _Report:
         path = self.png("snapshots")
         title = f"worst world: {describe(w)}"
         plots.snapshots(images, times, title, path)
-        self.page.image(path, "snapshots of the worst world",
-                        f"{title}; legs drawn at their joint references (the servos track them closely).")
+        legs = ("legs as measured" if "joint_pos_rad" in tr else
+                "legs drawn at their joint references (the servos track them closely)")
+        self.page.image(path, "snapshots of the worst world", f"{title}; {legs}.")
         self.data["snapshots"] = {"rendered": True, "world": int(w), "times_s": times.tolist()}
+        self._clip(tr, m, w, model_for, title, legs)
+
+    def _clip(self, tr, m, w, model_for, title, legs):
+        """An animated GIF of the worst world's last seconds, the fall marked (one more render)."""
+        from bhr6p_jax._io import atomic_write
+        from bhr6p_jax.report import video
+
+        fall_t = float(m["fall_time_s"][w]) if m["fallen"][w] else math.inf
+        time_s = np.asarray(tr["time_s"][w])
+        samples = video.clip_samples(time_s, fall_t)
+        try:
+            model, mocap = model_for(w, time_s[samples])
+        except folder_lib.ConfigError as err:
+            self.note(f"clip not rendered: the world's terrain cannot be rebuilt: {err}")
+            return
+        frames, reason = video.render_frames(model, mocap, tr, m, w, samples, f"world {w}",
+                                             video.CLIP_WIDTH, video.CLIP_HEIGHT)
+        if frames is None:
+            self.note(f"clip not rendered: {reason}")
+            return
+        path = self.out.with_name(f"{self.out.stem}_clip.gif")
+        atomic_write(path, video.encode(frames, video.CLIP_FPS, ".gif"))
+        self.data["figures"].append(path.name)
+        t0, t1 = float(time_s[samples[0]]), float(time_s[samples[-1]])
+        self.page.image(path, "the worst world, animated",
+                        f"{title}: {t0:.1f}-{t1:.1f} s at {video.CLIP_FPS:g} frames per second, red from the fall "
+                        f"on; {legs} (bhr6p render makes a longer video).")
+        self.data["clip"] = {"world": int(w), "from_s": t0, "to_s": t1, "frames": int(frames.shape[0])}
 
     def _trace_source(self):
         f = self.f
@@ -414,7 +443,7 @@ class _Report:
                 return (f"world {w} of the rollout ({cfg.run.controller if cfg else '?'} on "
                         f"{cfg.run.terrain if cfg else '?'})" + _outcome(m, w))
 
-            return tr, m, {"typical": typical, "worst": worst}, describe, lambda w, t: _rollout_model(cfg, w, t)
+            return tr, m, {"typical": typical, "worst": worst}, describe, lambda w, t: snapshots.rollout_model(cfg, w, t)
         if self.env is None:
             self.note("traces and snapshots come from the envelope's worlds for this folder kind; "
                       "the envelope was skipped")
@@ -508,29 +537,6 @@ def _outcome(m, w) -> str:
     if m["fallen"][w]:
         return f", fell at {float(m['fall_time_s'][w]):.2f} s"
     return f", stood, impact peak {float(m['impact_peak_n'][w]):.0f} N"
-
-
-def _rollout_model(cfg, world: int, times_s: np.ndarray):
-    """The rollout's C model with world ``world``'s terrain, and the platform pose at ``times_s``."""
-    if cfg is None:
-        raise folder_lib.ReportError("config.yaml is missing")
-    from mujoco import mjx
-
-    from bhr6p_jax import terrain
-    from bhr6p_jax.sim import runner
-
-    spec = runner.terrain_spec(cfg.run.terrain)
-    model = terrain.build_model(spec)
-    if spec.kind == "flat":
-        return model, None
-    batched, _, info = terrain.sample_worlds(spec, model, mjx.put_model(model), runner.terrain_key(cfg.run.seed),
-                                             cfg.run.batch)
-    terrain.set_world(spec, model, batched, world)
-    if not model.nmocap:
-        return model, None
-    one = {k: v[world] for k, v in info.items()}
-    poses = [terrain.platform_motion(spec, one, float(t)) for t in times_s]
-    return model, (np.stack([np.asarray(p) for p, _ in poses]), np.stack([np.asarray(q) for _, q in poses]))
 
 
 def build(path: Path, out: Path | None = None, opts: Options = Options(), show_progress: bool = True) -> dict:

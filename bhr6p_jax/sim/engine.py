@@ -336,6 +336,9 @@ def make_rollout(
                     "wrench": obs.wrench,
                     "wrench_des": obs.wrench_des,
                     "joint_ref_rad": q_ref,
+                    # the measured leg joints: with the pelvis pose, the robot's whole pose (a
+                    # video of a fall shows the legs as they were, not as they were told to be)
+                    "joint_pos_rad": d.qpos[rc.LEG_QPOS_ADR],
                     "adjustment": adjustment,
                 }
                 if yaw_offset is not None:
