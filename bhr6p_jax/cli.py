@@ -328,8 +328,14 @@ def _cmd_tune(args) -> int:
 def _cmd_report(args) -> int:
     import dataclasses
 
+    from bhr6p_jax import config as config_lib
+    from bhr6p_jax._io import check_folder
     from bhr6p_jax.report import envelope, make
 
+    if args.out is not None:
+        if args.out.is_dir():
+            raise config_lib.ConfigError(f"--out: {args.out} is a folder; expected a file name ending in .html")
+        check_folder(args.out.parent, "--out")
     search = {k: getattr(args, f"envelope_{k}") for k in ("levels", "worlds", "rounds", "seconds")}
     search = dataclasses.replace(envelope.Options(), **{k: v for k, v in search.items() if v is not None})
     opts = make.Options(envelope=not args.no_envelope, snapshots=not args.no_snapshots, search=search)

@@ -174,6 +174,8 @@ CASES = [
     (["reproduce", "table2", "--config", "{binary.yaml}"], ["binary.yaml", "not a text file"]),
     (["report", "{missing_folder}"], ["missing_folder"]),
     (["report", "{a_file}"], ["a_file"]),
+    (["report", "{full}", "--out", "{a_file}/r.html"], ["--out", "is a file"]),
+    (["report", "{full}", "--out", "{a_folder}"], ["--out", "folder"]),
     (["render", "{missing_folder}"], ["missing_folder", "not found"]),
     (["render", "{a_folder}"], ["a_folder", "not a rollout"]),
     (["render", "{full}"], ["full"]),

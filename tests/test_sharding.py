@@ -1,17 +1,23 @@
-"""Worlds over several devices and in memory-sized chunks: the same metrics as one batch on one device.
+"""Worlds over several devices and in memory-sized chunks, against one batch on one device.
 
 Several CPU devices exist only if ``--xla_force_host_platform_device_count`` is set before JAX
-starts, so the four-device run is a fresh Python process.  Per-world metrics are compared to
-float32 roundoff grown by the dynamics (:data:`SHARDED_RTOL`): each device runs the
-single-device program on its own worlds, but XLA's CPU backend vectorizes a batch of two worlds
-and one of six differently (the stabilizer's small per-leg reductions are where they part), so a
-world's numbers differ in their last bits with the size of its batch; over 0.5 s that grows to
-about 1e-4 relative in an impact peak.  (With one world per device XLA simplifies the size-1 batch away
-altogether, which differs by about as much.  The tests keep two per device.)
+starts, so the four-device run is a fresh Python process.  Over a 3 s walk:
 
-Compiled programs (all 0.5 s, hierarchical, flat): 6 worlds on one device (the unchunked
-reference), 2 worlds on one device (the chunks; also every chunk of the reference sweep), 8
-worlds over four devices (in the subprocess: the padded rollout and the sweep's chunks).
+* On one device the metrics do not depend on the batch: chunks of 2 worlds and one batch of 6
+  are bitwise equal, whichever way the chunks were planned.
+* Over four devices (two worlds each) they are not bitwise those of one device: each device runs
+  the one-device program on its own worlds, but the program compiled for a mesh of four devices
+  rounds differently, and a walk is chaotic, so the roundoff grows over the seconds.  The
+  per-world metrics agree within :data:`DEVICE_TOLERANCES` (outcomes exactly), which is what
+  the README states.
+
+The sweep of 0.5 s walks (candidates x worlds in chunks over the devices) gives the same table to
+:data:`TABLE_RTOL`.
+
+Compiled programs (hierarchical, flat): 6 worlds x 3 s on one device (the unchunked reference),
+2 worlds x 3 s on one device (the chunks), 2 worlds x 0.5 s (every chunk of the reference sweep),
+and in the subprocess 8 worlds x 3 s over four devices (the padded rollout) and the sweep's
+8-world chunks.
 """
 import json
 import os
@@ -29,11 +35,20 @@ from bhr6p_jax import tune
 from bhr6p_jax.sim import runner, sharding
 
 REPO = Path(__file__).resolve().parents[1]
-SHARDED_RTOL = 1e-3  # float32 roundoff grown over 0.5 s: see the module docstring
-SHARDED_ATOL = 1e-7  # for metrics that are zero in one run and roundoff in the other
+# Four devices against one over OVERRIDES' 3 s walk: (rtol, atol) per metric, the outcomes exact.
+DEVICE_TOLERANCES = {
+    "fallen": (0.0, 0.0), "diverged": (0.0, 0.0), "fall_time_s": (0.0, 0.0),
+    "impact_peak_n": (0.0, 50.0), "peak_fz_n": (0.0, 50.0), "soft_impact_peak_n": (0.0, 50.0),
+    "distance_m": (2e-3, 0.0), "speed_kmh": (2e-3, 0.0),
+    "lateral_drift_m": (0.0, 2e-3), "heading_error_rad": (0.0, 3e-3),
+    "zmp_rms_m": (0.0, 3e-3), "force_rms_n": (0.0, 4.0),
+    "zmp_margin_loss_m": (0.1, 1e-5), "fall_margin_loss_m": (0.1, 1e-7),
+}
+TABLE_RTOL = 1e-3  # the sweep's 0.5 s walks over four devices against one
+TABLE_ATOL = 1e-7  # for numbers that are zero in one table and roundoff in the other
 SUBPROCESS_TIMEOUT_S = 480.0
 DEVICES = 4
-OVERRIDES = {"run.batch": 6, "run.seconds": 0.5, "run.seed": 0, "run.terrain": "flat",
+OVERRIDES = {"run.batch": 6, "run.seconds": 3.0, "run.seed": 0, "run.terrain": "flat",
              "run.controller": "hierarchical", "gait.speed_kmh": 4.09}
 SWEEP = {
     "parameters": {"holding.z.k1": {"low": 5.0e5, "high": 8.0e6, "scale": "log"},
@@ -47,9 +62,17 @@ pytestmark = pytest.mark.skipif(jax.default_backend() != "cpu", reason="compares
 
 
 def _assert_same_metrics(a: dict, b: dict):
+    """Bitwise equal per-world metrics."""
     assert set(a) == set(b)
     for k in a:
-        np.testing.assert_allclose(a[k], b[k], rtol=SHARDED_RTOL, atol=SHARDED_ATOL, err_msg=k)
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def _assert_close_metrics(a: dict, b: dict):
+    """Per-world metrics within :data:`DEVICE_TOLERANCES`."""
+    assert set(a) == set(b) == set(DEVICE_TOLERANCES)
+    for k, (rtol, atol) in DEVICE_TOLERANCES.items():
+        np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
 
 
 # -- units -----------------------------------------------------------------------------------
@@ -153,7 +176,7 @@ def reference_sweep(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def two_world_bytes(reference_sweep):
-    """What the 2-world program (compiled by the reference sweep already) needs per device."""
+    """What the 2-world program of the 3 s walk needs per device."""
     result = runner.run(config_lib.build({}, {**OVERRIDES, "run.batch": 2}), show_progress=False)
     return result.memory["program_bytes_per_device"]
 
@@ -201,7 +224,7 @@ def test_scaled_plan_is_linear_in_worlds():
 
 def test_cli_rollout_chunks_under_the_budget_variable(unchunked, two_world_bytes, monkeypatch, capsys):
     monkeypatch.setenv(sharding.BUDGET_ENV, str(two_world_bytes))
-    assert cli.main(["rollout", "--batch", "6", "--seconds", "0.5", "--seed", "0", "--terrain", "flat",
+    assert cli.main(["rollout", "--batch", "6", "--seconds", "3", "--seed", "0", "--terrain", "flat",
                      "--speed-kmh", "4.09", "--json", "--quiet"]) == 0
     s = json.loads(capsys.readouterr().out)
     ref = runner.summarize(unchunked)
@@ -212,7 +235,7 @@ def test_cli_rollout_chunks_under_the_budget_variable(unchunked, two_world_bytes
 
 def test_a_budget_below_one_world_is_one_error(unchunked, monkeypatch, capsys):
     monkeypatch.setenv(sharding.BUDGET_ENV, str(unchunked.memory["replicated_bytes_per_device"]))
-    assert cli.main(["rollout", "--batch", "6", "--seconds", "0.5", "--seed", "0", "--terrain", "flat",
+    assert cli.main(["rollout", "--batch", "6", "--seconds", "3", "--seed", "0", "--terrain", "flat",
                      "--speed-kmh", "4.09", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: memory: one world per device needs") and err.count("\n") == 1
@@ -230,7 +253,7 @@ def test_four_devices_equal_one(four_devices, unchunked, reference_sweep):
     # 6 worlds padded to 8, two per device.
     assert info["memory"]["devices"] == DEVICES and info["memory"]["chunk_worlds"] == 8
     with np.load(out / "metrics.npz") as f:
-        _assert_same_metrics(dict(f), unchunked.metrics)
+        _assert_close_metrics(dict(f), unchunked.metrics)
     # chunk_worlds 5 becomes 8: 10 worlds in 2 chunks, 6 of them padding; the chunks differ
     # from the reference's (2 worlds each), the table does not.
     assert "8 worlds x 125 control steps over 4 devices" in info["describe"]
@@ -240,7 +263,7 @@ def test_four_devices_equal_one(four_devices, unchunked, reference_sweep):
 
 
 def _assert_same_table(path_a: Path, path_b: Path):
-    """Two results tables: the same rows and columns, numbers equal to :data:`SHARDED_RTOL`."""
+    """Two results tables: the same rows and columns, numbers equal to :data:`TABLE_RTOL`."""
     import csv
 
     rows_a = list(csv.reader(path_a.open()))
@@ -253,4 +276,4 @@ def _assert_same_table(path_a: Path, path_b: Path):
             except ValueError:
                 assert va == vb, col
                 continue
-            np.testing.assert_allclose(fa, fb, rtol=SHARDED_RTOL, atol=SHARDED_ATOL, err_msg=col)
+            np.testing.assert_allclose(fa, fb, rtol=TABLE_RTOL, atol=TABLE_ATOL, err_msg=col)

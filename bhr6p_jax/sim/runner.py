@@ -5,7 +5,9 @@ initial states, compiles the batched rollout ahead of time (so compile and
 run are timed apart) and returns NumPy metrics per world.  The worlds are split
 over every local device (:mod:`bhr6p_jax.sim.sharding`); a batch whose compiled
 program needs more memory than a device's budget runs in chunks of the largest
-batch that fits, with the same results as one batch.
+batch that fits, with the same results as one batch.  Over several devices the
+results agree with one device's only to float roundoff grown by the walk (the
+program of a mesh rounds differently; ``tests/test_sharding.py`` states how far).
 """
 from __future__ import annotations
 
