@@ -6,9 +6,9 @@ depth of the catch floor), never on a draw: every world of a batch shares one co
 and :func:`bhr6p_jax.terrain.sample_worlds` varies geom poses (and sizes) or heightfield data.
 
 Terrain geoms only receive contacts (contype 0, conaffinity 1), like the floor, so they pair with
-the 8 sole spheres only.  Where a kind has more than a few terrain geoms, the MJX numeric
+the 4 sole edges (capsules) only.  Where a kind has more than a few terrain geoms, the MJX numeric
 ``max_contact_points`` keeps the solver to the closest contacts (:data:`CONTACTS_PER_SOLE`
-per sole sphere); C MuJoCo ignores it.
+per sole edge); C MuJoCo ignores it.
 """
 from __future__ import annotations
 
@@ -27,11 +27,13 @@ HFIELD = "terrain_hfield"
 PLATFORM_BODY = "terrain_platform"
 PLATFORM_THICKNESS_M = 0.1
 
-CONTACTS_PER_SOLE = {"course": 3, "rough": 4, "platform": 1}
-"""Contacts one sole sphere may need at once: at a course edge it touches two boxes (one
-spare), a heightfield emits up to 4 per sphere, on the platform it touches the plate (or, once
-fallen off, the catch floor).  MJX keeps the deepest contacts; it reports a separated sphere and
-box at distance 1, so touching pairs always win."""
+CONTACTS_PER_SOLE = {"course": 4, "rough": 4, "platform": 2}
+"""Contacts one sole edge (a capsule) may need at once: across a course edge it touches two
+boxes, two contacts each; a heightfield emits up to 4 per capsule; on the platform it touches the
+plate (or, once fallen off, the catch floor) at its two ends.  MJX keeps the deepest contacts; it
+reports a separated capsule and box at distance 1, so touching pairs always win."""
+FLOOR_CONTACTS_PER_SOLE = 2
+"""A capsule on a plane touches it at both ends."""
 
 COURSE_KINDS = ("stairs", "slope", "mixed")
 
@@ -95,8 +97,8 @@ def build_spec(spec: TerrainSpec) -> mujoco.MjSpec:
 
 def _limit_contacts(s: mujoco.MjSpec, terrain_per_sole: int, keep_per_sole: int) -> None:
     """Set MJX's ``max_contact_points`` if it keeps fewer contacts than the model has: each sole
-    sphere has ``terrain_per_sole`` terrain contacts plus one with the floor."""
-    if keep_per_sole < terrain_per_sole + 1:
+    edge has ``terrain_per_sole`` terrain contacts plus those with the floor."""
+    if keep_per_sole < terrain_per_sole + FLOOR_CONTACTS_PER_SOLE:
         n_soles = int(np.asarray(rc.SOLE_GEOM_IDS).size)
         s.add_numeric(name="max_contact_points", data=[float(n_soles * keep_per_sole)])
 
