@@ -181,10 +181,8 @@ def _cmd_rollout(args) -> int:
 def _cmd_reproduce(args) -> int:
     from bhr6p_jax import config as config_lib
     from bhr6p_jax import reproduce
-    from bhr6p_jax._io import atomic_write
+    from bhr6p_jax._io import atomic_write, check_folder
     from bhr6p_jax.report import figures
-
-    from bhr6p_jax._io import check_folder
 
     overrides = {"run.batch": args.batch}
     if args.seconds is not None:
