@@ -125,7 +125,7 @@ def write_folder(path: str | Path, files: Mapping[str, bytes]) -> None:
     existing ``path`` (checked by :func:`check_out_dir`) is swapped out in the same step where
     the system allows it, else renamed aside just before, and removed only after.
     """
-    path = Path(path)
+    path = Path(path).absolute()  # "." has no name to put a temporary folder beside
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.new-"))
     try:

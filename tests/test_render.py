@@ -49,6 +49,13 @@ def _traces() -> dict:
             "zmp_m": flat(2), "zmp_des_on_feet_m": flat(2), "adjustment": flat(2, 6)}
 
 
+@pytest.fixture(autouse=True)
+def osmesa_unless_chosen(monkeypatch):
+    """OSMesa, which a CPU machine has, unless the environment chose a backend."""
+    if not os.environ.get("MUJOCO_GL") and ctypes.util.find_library("OSMesa"):
+        monkeypatch.setenv("MUJOCO_GL", "osmesa")
+
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("render") / "rollout"

@@ -43,7 +43,9 @@ DEVICE_TOLERANCES = {
     "lateral_drift_m": (0.0, 2e-3), "heading_error_rad": (0.0, 3e-3),
     "zmp_rms_m": (0.0, 3e-3), "force_rms_n": (0.0, 4.0),
     "zmp_margin_loss_m": (0.1, 1e-5), "fall_margin_loss_m": (0.1, 1e-7),
+    "window_peak_n": (0.0, 50.0),
 }
+DEFAULT_TOLERANCE = (0.05, 1e-6)  # a metric not listed above
 TABLE_RTOL = 1e-3  # the sweep's 0.5 s walks over four devices against one
 TABLE_ATOL = 1e-7  # for numbers that are zero in one table and roundoff in the other
 SUBPROCESS_TIMEOUT_S = 480.0
@@ -70,8 +72,9 @@ def _assert_same_metrics(a: dict, b: dict):
 
 def _assert_close_metrics(a: dict, b: dict):
     """Per-world metrics within :data:`DEVICE_TOLERANCES`."""
-    assert set(a) == set(b) == set(DEVICE_TOLERANCES)
-    for k, (rtol, atol) in DEVICE_TOLERANCES.items():
+    assert set(a) == set(b)
+    for k in a:
+        rtol, atol = DEVICE_TOLERANCES.get(k, DEFAULT_TOLERANCE)
         np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
 
 
