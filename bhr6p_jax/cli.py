@@ -103,7 +103,7 @@ def _add_render(sub):
     which.add_argument("--world", type=int, help="the world to show (default: the worst)")
     which.add_argument("--worst", action="store_true", help="the worst world: the first fall, else the largest impact")
     p.add_argument("--out", type=Path, help="walk.gif (default RESULTS/walk.gif) or walk.mp4 (needs imageio)")
-    p.add_argument("--fps", type=float, default=None, help="frames per second (default 25, at most the trace rate)")
+    p.add_argument("--fps", type=float, default=None, help="frames per second (default 25; at most the trace rate, and 50 for a GIF)")
     p.add_argument("--width", type=int, default=None, help="pixels (default 480)")
     p.add_argument("--height", type=int, default=None, help="pixels (default 360)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -349,7 +349,7 @@ def _cmd_render(args) -> int:
     import numpy as np
 
     from bhr6p_jax import progress
-    from bhr6p_jax._io import atomic_write, check_folder
+    from bhr6p_jax._io import check_folder
     from bhr6p_jax.report import analysis, folder as folder_lib, video
 
     kind = folder_lib.detect(args.results)
@@ -374,13 +374,13 @@ def _cmd_render(args) -> int:
     check_folder(out.parent, "--out")
     time_s = np.asarray(traces["time_s"][world])
     trace_fps = (time_s.size - 1) / float(time_s[-1] - time_s[0]) if time_s.size > 1 else fps
-    fps = min(fps, trace_fps)
+    fps = min(fps, trace_fps, video.MAX_GIF_FPS if out.suffix.lower() == ".gif" else math.inf)
     with progress.phase(f"rendering world {world} ({width} x {height} at {fps:g} fps)", not args.quiet):
         frames, times, reason = video.render_world(f.config, traces, metrics, world, fps, width, height)
     if frames is None:
         sys.stderr.write(f"error: {reason}\n")
         return 1
-    atomic_write(out, video.encode(frames, fps, out.suffix.lower()))
+    video.write(frames, fps, out)
     summary = {"video": str(out), "world": int(world), "frames": int(frames.shape[0]), "fps": fps,
                "width": width, "height": height, "fallen": bool(metrics["fallen"][world]),
                "fall_time_s": float(metrics["fall_time_s"][world]) if metrics["fallen"][world] else None}

@@ -124,6 +124,15 @@ def test_the_report_embeds_a_clip_of_the_worst_world(folder, tmp_path, capsys):
     assert "data:image/gif;base64," in html.read_text()
 
 
+def test_gif_frame_times_keep_the_pace():
+    from bhr6p_jax.report import video
+
+    assert video.gif_durations_ms(4, 25.0) == [40, 40, 40, 40]
+    thirty = video.gif_durations_ms(30, 30.0)
+    assert set(thirty) == {30, 40} and sum(thirty) == 1000  # 30 frames, one second
+    assert video.gif_durations_ms(3, 50.0) == [20, 20, 20]
+
+
 @pytest.mark.parametrize("args, words", [
     (["--world", "2"], ["--world", "0 to 1"]),
     (["--world", "-1"], ["--world"]),

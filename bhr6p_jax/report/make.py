@@ -403,7 +403,6 @@ class _Report:
 
     def _clip(self, tr, m, w, model_for, title, legs):
         """An animated GIF of the worst world's last seconds, the fall marked (one more render)."""
-        from bhr6p_jax._io import atomic_write
         from bhr6p_jax.report import video
 
         fall_t = float(m["fall_time_s"][w]) if m["fallen"][w] else math.inf
@@ -420,7 +419,7 @@ class _Report:
             self.note(f"clip not rendered: {reason}")
             return
         path = self.out.with_name(f"{self.out.stem}_clip.gif")
-        atomic_write(path, video.encode(frames, video.CLIP_FPS, ".gif"))
+        video.write(frames, video.CLIP_FPS, path)
         self.data["figures"].append(path.name)
         t0, t1 = float(time_s[samples[0]]), float(time_s[samples[-1]])
         self.page.image(path, "the worst world, animated",

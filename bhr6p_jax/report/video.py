@@ -23,6 +23,7 @@ FPS = 25.0
 WIDTH, HEIGHT = 480, 360
 MIN_SIZE, MAX_SIZE = 16, 4096
 MAX_FPS = 200.0
+MAX_GIF_FPS = 50.0  # GIF frames under 20 ms are slowed down by browsers
 FORMATS = (".gif", ".mp4")
 FALL_TINT = np.array([220.0, 20.0, 20.0])
 FALL_TINT_SHARE = 0.35
@@ -94,22 +95,43 @@ def marked(images: np.ndarray, times_s: np.ndarray, caption: str, fall_time_s: f
     return np.stack(out)
 
 
-def encode(images: np.ndarray, fps: float, suffix: str) -> bytes:
-    """The frames as a looping GIF or an MP4 file's bytes."""
-    if suffix == ".mp4":
-        import imageio.v3 as iio
+def gif_durations_ms(n: int, fps: float) -> list[int]:
+    """Frame times of a GIF at ``fps``: GIF counts whole hundredths of a second, so the times
+    alternate (30, 40, 30 ms at 30 fps) to keep the pace; browsers slow frames under 20 ms."""
+    edges = np.round(np.arange(n + 1) * (100.0 / fps)) * 10
+    return [max(20, int(d)) for d in np.diff(edges)]
 
-        return iio.imwrite("<bytes>", images, extension=".mp4", fps=fps)
+
+def write(images: np.ndarray, fps: float, out: Path) -> None:
+    """The frames as a looping GIF (Pillow) or an MP4 (imageio with ffmpeg) at ``out``, written
+    atomically."""
+    import os
+    import tempfile
+
+    from bhr6p_jax._io import atomic_write
+
+    out = Path(out)
+    if out.suffix.lower() == ".mp4":
+        import imageio.v2 as imageio
+
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".mp4")
+        os.close(fd)
+        try:
+            imageio.mimwrite(tmp, list(images), fps=fps, macro_block_size=1)
+            os.replace(tmp, out)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return
     from PIL import Image
 
     frames = [Image.fromarray(np.ascontiguousarray(f)) for f in images]
     buf = io.BytesIO()
     # Pillow drops a frame identical to the one before; the time caption makes every frame differ
     # (down to a few dozen pixels wide), so the video keeps its pace.
-    # GIF frame times are whole hundredths of a second
     frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], loop=0,
-                   duration=max(20, int(round(1000.0 / fps / 10.0)) * 10), optimize=False)
-    return buf.getvalue()
+                   duration=gif_durations_ms(len(frames), fps), optimize=False)
+    atomic_write(out, buf.getvalue())
 
 
 def fall_of(metrics: dict, world: int) -> tuple[float, str]:
