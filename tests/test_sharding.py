@@ -6,8 +6,9 @@ starts, so the four-device run is a fresh Python process.  Over a 3 s walk:
 * On one device the metrics do not depend on the batch: chunks of 2 worlds and one batch of 6
   are bitwise equal, whichever way the chunks were planned.
 * Over four devices (two worlds each) they are not bitwise those of one device: each device runs
-  the one-device program on its own worlds, but the program compiled for a mesh of four devices
-  rounds differently, and a walk is chaotic, so the roundoff grows over the seconds.  The
+  the one-device program on its own worlds, but XLA's partitioning of it over a mesh of four
+  rounds differently (a mesh of one of the four devices, in the same process, is bitwise one
+  device), and a walk is chaotic, so the roundoff grows over the seconds.  The
   per-world metrics agree within :data:`DEVICE_TOLERANCES` (outcomes exactly), which is what
   the README states.
 
@@ -43,7 +44,7 @@ DEVICE_TOLERANCES = {
     "lateral_drift_m": (0.0, 2e-3), "heading_error_rad": (0.0, 3e-3),
     "zmp_rms_m": (0.0, 3e-3), "force_rms_n": (0.0, 4.0),
     "zmp_margin_loss_m": (0.1, 1e-5), "fall_margin_loss_m": (0.1, 1e-7),
-    "window_peak_n": (0.0, 50.0),
+    "window_peak_fz_n": (0.0, 50.0),
 }
 DEFAULT_TOLERANCE = (0.05, 1e-6)  # a metric not listed above
 TABLE_RTOL = 1e-3  # the sweep's 0.5 s walks over four devices against one
