@@ -145,13 +145,40 @@ def test_capture_point_moves_the_desired_zmp_toward_the_error():
     k = _first((PLAN.support[:, 1] < 0.5) & (PLAN.time_s > GAIT.stand_s))
     plan_t = _plan_at(k)
     q = engine.joint_references(plan_t.pelvis_pos_m + jnp.array([0.02, 0.0, 0.0]), plan_t.ankle_pos_m, jnp.zeros((2, 3)))
-    state = st.stabilizer_init()._replace(com_error_m=jnp.array([0.02, 0.0]))  # at rest: no rate
+    state = st.stabilizer_init()._replace(foot_error_m=jnp.array([[0.02, 0.0], [0.02, 0.0]]))  # at rest: no rate
     corr, _ = st.stabilizer_step(cfg, state, _obs(plan_t, q, (441.0, 0.0)), plan_t, DT_S)
     assert float(corr.zmp_shift_m[0]) == pytest.approx(cfg.dcm.gain * 0.02, abs=2e-4)
     assert abs(float(corr.zmp_shift_m[1])) < 2e-4
     # Left alone on the ground: a ZMP further ahead is a more negative pitch torque on that foot.
     d_tau = float(corr.wrench_des[0, 1] - plan_t.wrench_des[0, 1])
     assert d_tau == pytest.approx(-float(corr.zmp_shift_m[0]) * float(plan_t.wrench_des[0, 0]), rel=1e-3)
+
+
+SHIFT_STEP_TOL_M = 0.005  # the largest period-to-period move of the desired ZMP under a bouncing foot
+
+
+def test_a_bouncing_landing_foot_does_not_swing_the_desired_zmp():
+    """A foot landed 5 cm short of its plan bounces (loaded every other period): the CoM error,
+    read against each foot by its low-passed load, moves smoothly; read by the raw load shares it
+    jumped by the foot's placement error each period and the desired ZMP swung with it."""
+    k = _first((PLAN.support.min(-1) > 0.5) & (PLAN.time_s > GAIT.stand_s + GAIT.step_period_s))
+    plan_t = _plan_at(k)
+    ankle = plan_t.ankle_pos_m.at[1, 0].add(-0.05)
+    q = engine.joint_references(plan_t.pelvis_pos_m, ankle, jnp.zeros((2, 3)))
+
+    def largest_move(load_filter_s):
+        cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False),
+                                  force_difference=st.ForceDifferenceConfig(on=False),
+                                  dcm=st.DcmConfig(load_filter_s=load_filter_s))
+        step = jax.jit(lambda s, o: st.stabilizer_step(cfg, s, o, plan_t, DT_S))
+        state, shifts = st.stabilizer_init()._replace(load_share=jnp.array([1.0, 0.0])), []
+        for i in range(40):
+            corr, state = step(state, _obs(plan_t, q, (300.0, 300.0 if i % 2 == 0 else 0.0)))
+            shifts.append(float(corr.zmp_shift_m[0]))
+        return float(np.max(np.abs(np.diff(shifts))))
+
+    assert largest_move(st.DcmConfig().load_filter_s) < SHIFT_STEP_TOL_M
+    assert largest_move(1e-4) > 4 * SHIFT_STEP_TOL_M  # the raw shares: the swing this prevents
 
 
 def test_off_changes_nothing():

@@ -132,12 +132,15 @@ class DcmConfig:
 
     gain: ZMP shift per metre of DCM error (dimensionless).
     velocity_filter_s: time constant of the CoM-error rate's low-pass [s].
+    load_filter_s: time constant of the low-pass on the feet's load shares that weight the
+      CoM error [s].
     limit_x_m, limit_y_m: bounds on the ZMP shift [m].
     """
 
     on: bool = True
     gain: float = 1.0
     velocity_filter_s: float = 0.03
+    load_filter_s: float = 0.03
     limit_x_m: float = 0.06
     limit_y_m: float = 0.04
 
@@ -145,6 +148,7 @@ class DcmConfig:
         _check("gain", 0.0 <= self.gain <= 20.0, f"must lie in [0, 20], got {self.gain}")
         _check("velocity_filter_s", 0.0 < self.velocity_filter_s <= 1.0,
                f"must lie in (0, 1] s, got {self.velocity_filter_s}")
+        _check("load_filter_s", 0.0 < self.load_filter_s <= 1.0, f"must lie in (0, 1] s, got {self.load_filter_s}")
         for name in ("limit_x_m", "limit_y_m"):
             _check(name, 0.0 <= getattr(self, name) <= 0.2, f"must lie in [0, 0.2] m, got {getattr(self, name)}")
         return self
@@ -228,8 +232,10 @@ class StabilizerState(NamedTuple):
     swing_imu_weight: jnp.ndarray  # (2,) weight of the trunk attitude in each leg's IK
     com_error_m: jnp.ndarray  # (2,) last CoM error
     com_rate_m_s: jnp.ndarray  # (2,) its low-passed rate
+    foot_error_m: jnp.ndarray  # (2, 2) last CoM error against each foot
     force_difference_m: jnp.ndarray  # () dz
     offset_m: jnp.ndarray  # (2,) each ankle's ground offset last period
+    load_share: jnp.ndarray  # (2,) low-passed share of the vertical load on each foot
 
 
 def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
@@ -240,7 +246,8 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         pelvis_z_m=jnp.zeros((), dtype), pelvis_vz_m_s=jnp.zeros((), dtype),
         pelvis_target_m=jnp.zeros((), dtype),
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
-        force_difference_m=jnp.zeros((), dtype), offset_m=z2,
+        foot_error_m=z22,
+        force_difference_m=jnp.zeros((), dtype), offset_m=z2, load_share=jnp.full((N_LEGS,), 0.5, dtype),
     )
 
 
@@ -429,18 +436,29 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     # ---- capture-point feedback ----------------------------------------------------------
     wrench_des = obs.wrench_des
     zmp_shift = jnp.zeros((2,), dtype)
-    com_err, com_rate = state.com_error_m, state.com_rate_m_s
+    com_err, com_rate, foot_err = state.com_error_m, state.com_rate_m_s, state.foot_error_m
     if cfg.dcm_on:
         dc = cfg.dcm
         load = jnp.maximum(fz, 0.0)
-        w_load = load / jnp.maximum(jnp.sum(load), 1e-6)
+        # The CoM error is read against each foot in proportion to its (low-passed) load, and its
+        # rate is the same mix of the rates against each foot.  A landing foot is rarely where it
+        # was planned, so the error against it differs from the error against the standing foot
+        # by its placement error; the raw shares jump with its bounces, and the rate of the mixed
+        # error then took each jump for a motion of the CoM: the desired ZMP swung by its full
+        # limit at half the control rate (``benchmarks/RESULTS.md``).
+        share_now = load / jnp.maximum(jnp.sum(load), 1e-6)
+        share = jnp.where(jnp.sum(load) > tcfg.touchdown_force_n,
+                          state.load_share + (1.0 - math.exp(-dt_s / dc.load_filter_s)) * (share_now - state.load_share),
+                          state.load_share)
+        w_load = share / jnp.maximum(jnp.sum(share), 1e-6)
         pelvis_plan = jnp.asarray(plan_t.pelvis_pos_m, dtype)
         rel_meas = -ankle_w[:, :2]
         rel_plan = pelvis_plan[None, :2] - ankle_plan[:, :2]
-        err = jnp.sum(w_load[:, None] * (rel_meas - rel_plan), axis=0)
+        foot_err = rel_meas - rel_plan
+        foot_rate = jnp.clip((foot_err - state.foot_error_m) / dt_s, -1.0, 1.0)
         loaded = jnp.sum(load) > tcfg.touchdown_force_n
-        err = jnp.where(loaded, err, com_err)
-        rate = jnp.clip((err - com_err) / dt_s, -1.0, 1.0)
+        err = jnp.where(loaded, jnp.sum(w_load[:, None] * foot_err, axis=0), com_err)
+        rate = jnp.where(loaded, jnp.sum(w_load[:, None] * foot_rate, axis=0), com_rate)
         com_rate = com_rate + (1.0 - math.exp(-dt_s / dc.velocity_filter_s)) * (rate - com_rate)
         com_err = err
         omega = math.sqrt(GRAVITY_M_S2 / cfg.com_height_m)
@@ -452,6 +470,8 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         wrench_des = desired_wrench(zmp_des, ankle_plan[:, :2], support, total_fz).astype(obs.wrench_des.dtype)
 
     # ---- foot-force difference -------------------------------------------------------------
+    if not cfg.dcm_on:
+        share = state.load_share
     fdiff = state.force_difference_m
     if cfg.force_difference_on:
         fc = cfg.force_difference
@@ -475,6 +495,8 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
         liftoff_tilt_rad=liftoff_tilt, seek_m=seek, base_m=base, pelvis_z_m=pelvis_z,
         pelvis_vz_m_s=pelvis_vz, pelvis_target_m=pelvis_target, swing_imu_weight=w_imu,
-        com_error_m=com_err, com_rate_m_s=com_rate, force_difference_m=fdiff, offset_m=offset_now,
+        com_error_m=com_err, com_rate_m_s=com_rate, foot_error_m=foot_err, force_difference_m=fdiff,
+        offset_m=offset_now,
+        load_share=share,
     )
     return corr, new_state
