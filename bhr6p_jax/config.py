@@ -213,7 +213,10 @@ def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -
     for derived, source in (("control_dt_s", "gait.control_dt_s"), ("walk_start_s", "gait.stand_s and gait.ramp_steps")):
         if derived in merged["engine"]:
             raise ConfigError(f"engine.{derived} is not set directly: it follows {source}")
-    engine = from_mapping(EngineConfig, merged["engine"], "engine", hidden=("control_dt_s", "walk_start_s"))
+    if "peak_window_s" in merged["engine"]:
+        raise ConfigError("engine.peak_window_s is not set in a config: an experiment sets it (reproduce fig10)")
+    engine = from_mapping(EngineConfig, merged["engine"], "engine",
+                          hidden=("control_dt_s", "walk_start_s", "peak_window_s"))
     ctrl = merged["controller"]
     if not isinstance(ctrl, Mapping):
         raise ConfigError("controller: expected a mapping of dotted parameter names to values")

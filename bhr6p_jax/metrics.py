@@ -68,6 +68,7 @@ class Accum(NamedTuple):
     fall_time_s: jnp.ndarray
     diverged: jnp.ndarray  # bool
     peak_fz_n: jnp.ndarray  # (2,)
+    window_peak_fz_n: jnp.ndarray  # (2,) per foot, within the peak window
     zmp_sq_sum: jnp.ndarray
     zmp_count: jnp.ndarray
     fz_sq_sum: jnp.ndarray
@@ -89,6 +90,7 @@ class Metrics(NamedTuple):
     diverged: jnp.ndarray
     impact_peak_n: jnp.ndarray  # max over both feet
     peak_fz_n: jnp.ndarray  # (2,) per foot
+    window_peak_fz_n: jnp.ndarray  # (2,) per foot within ``peak_window_s`` (the whole run by default)
     speed_kmh: jnp.ndarray
     distance_m: jnp.ndarray
     lateral_drift_m: jnp.ndarray  # pelvis y at the end (or the fall)
@@ -107,6 +109,7 @@ def init_accum(x0_m) -> Accum:
         fall_time_s=jnp.array(jnp.inf, jnp.float32),
         diverged=jnp.array(False),
         peak_fz_n=jnp.zeros((2,), jnp.float32),
+        window_peak_fz_n=jnp.zeros((2,), jnp.float32),
         zmp_sq_sum=z,
         zmp_count=z,
         fz_sq_sum=z,
@@ -173,6 +176,7 @@ def update(
     weight_n,
     wrench=None,
     sur: SurrogateConfig | None = None,
+    peak_window_s: tuple[float, float] = (0.0, float("inf")),
 ) -> Accum:
     """One control step's contribution; frozen once fallen or diverged.
 
@@ -191,6 +195,8 @@ def update(
     upd = live & ~falls_now
     safe = lambda v: jnp.where(upd, v, 0.0)
     peak = jnp.where(upd, jnp.maximum(acc.peak_fz_n, fz_n), acc.peak_fz_n)
+    in_window = upd & (time_s >= peak_window_s[0]) & (time_s < peak_window_s[1])
+    window_peak = jnp.where(in_window, jnp.maximum(acc.window_peak_fz_n, fz_n), acc.window_peak_fz_n)
     loaded = upd & (jnp.sum(fz_n) > 0.1 * weight_n)
     zmp_err2 = jnp.sum((zmp_m - zmp_ref_m) ** 2)
     zmp_sq = acc.zmp_sq_sum + jnp.where(loaded, zmp_err2, 0.0)
@@ -220,7 +226,7 @@ def update(
         zmp_pen = jnp.sum(share * _soft_shortfall(short, sur.softness_m))
         zmp_sum = zmp_sum + jnp.where(counted, zmp_pen, 0.0)
     steps = acc.steps + counted.astype(jnp.float32)
-    return Accum(fallen, fall_time, diverged, peak, zmp_sq, zmp_n, fz_sq, fz_n_count, x_start, x_last, y_last,
+    return Accum(fallen, fall_time, diverged, peak, window_peak, zmp_sq, zmp_n, fz_sq, fz_n_count, x_start, x_last, y_last,
                  yaw_last, t_last, lse, fall_sum, zmp_sum, steps)
 
 
@@ -236,6 +242,7 @@ def finalize(acc: Accum, walk_start_s: float, sur: SurrogateConfig | None = None
         diverged=acc.diverged,
         impact_peak_n=jnp.max(acc.peak_fz_n),
         peak_fz_n=acc.peak_fz_n,
+        window_peak_fz_n=acc.window_peak_fz_n,
         speed_kmh=speed,
         distance_m=distance,
         lateral_drift_m=acc.y_last_m,

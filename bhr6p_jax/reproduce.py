@@ -5,9 +5,9 @@
 * ``fig10``: swing foot landing on a stair at speed (4.09 km/h; a 3.5-4.5 cm stair whose edge is
   drawn per world in 0.62-0.78 m, so the third footstep, the first at full length after the
   ramp-up, lands wholly on it while its toe may meet the edge during the swing; a 1.8 m top, whose
-  down edge also lies between two footfalls): peak vertical foot force with the hierarchical
-  controller against the single spring-damper admittance (the paper: -53.6 %, and the
-  spring-damper robot falls) and pure position control.
+  down edge also lies between two footfalls): peak vertical foot force over the landing on the
+  stair (:func:`stair_landing_window_s`; the whole course's peak beside it), with the hierarchical controller against the single spring-damper admittance (the
+  paper: -53.6 %, and the spring-damper robot falls) and pure position control.
 * ``fig12``: standing on a platform that pitches at 5.73 deg/s, toe-up in half the worlds and
   toe-down in the other half: the tilt at which the robot falls, each direction (the paper
   survives -12.5 ... +8.3 deg).
@@ -111,23 +111,55 @@ def fig9(base, batch, show_progress, out_dir) -> dict:
     }
 
 
+def stair_landing_window_s(gait, seconds: float, edge_x_m: float) -> tuple[float, float, int]:
+    """``(start, end, leg)`` of the landing onto Fig. 10's stair in the plan: the swing of the
+    first foot planned wholly past ``edge_x_m`` (the stair's farthest edge) from its lift-off
+    [s] to the end of the double support after its planned touchdown [s], and that foot: the
+    landing (early, on a stair the foot cannot see) and the weight's transfer onto it, the event
+    of the paper's figure.  The course's step down, which the paper's test has not, lies well
+    after it."""
+    from bhr6p_jax.planning import make_plan
+    from bhr6p_jax.robot import constants as rc
+
+    plan = make_plan(gait, seconds)
+    support = np.asarray(plan.support) > 0.5
+    heel_x = np.asarray(plan.ankle_pos_m)[:, :, 0] + np.min(rc.SOLE_CORNERS_FOOT[:, :, 0], axis=1)
+    t = np.asarray(plan.time_s)
+    lands = [(i, leg) for leg in range(2) for i in np.flatnonzero(support[1:, leg] & ~support[:-1, leg]) + 1]
+    on_top = sorted((i, leg) for i, leg in lands if heel_x[i, leg] > edge_x_m)
+    if not on_top:
+        raise ValueError(f"fig10: {seconds:.1f} s do not put a foot on the stair")
+    i0, leg0 = on_top[0]
+    lift0 = np.flatnonzero(support[:i0, leg0])[-1] + 1  # the swing onto the stair
+    end = min(i0 + gait.n_double, len(t) - 1)
+    return float(t[lift0]), float(t[end]), int(leg0)
+
+
 def fig10(base, batch, show_progress, out_dir) -> dict:
     terrain = _write_terrain(out_dir, "fig10", FIG10_TERRAIN)
     common = dict(terrain=terrain, batch=batch, seconds=min(base.run.seconds, 5.0))
-    cfg = dataclasses.replace(_cfg(base, **common), gait=dataclasses.replace(base.gait, speed_kmh=4.09))
+    gait = dataclasses.replace(base.gait, speed_kmh=4.09)
+    *window, _ = stair_landing_window_s(gait, common["seconds"], max(FIG10_TERRAIN["start_x_m"]))
+    cfg = dataclasses.replace(_cfg(base, **common), gait=gait,
+                              engine=dataclasses.replace(base.engine, peak_window_s=tuple(window)))
     cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
     out = {}
     for name in ("hierarchical", "paper", "spring_damper", "position"):
         res, summ = _run(_cfg(cfg, controller=name), show_progress)
         out[name] = (res, summ)
-    peak = {k: float(np.median(v[0].metrics["impact_peak_n"])) for k, v in out.items()}
+    # The paper's Fig. 10 is the landing on the stair: the largest contact force of either foot
+    # within the landing's window.  The whole course's peak (the step down included, which the
+    # paper's test has not) is reported beside it.
+    peak = {k: float(np.median(np.max(v[0].metrics["window_peak_fz_n"], axis=-1))) for k, v in out.items()}
+    course_peak = {k: float(np.median(v[0].metrics["impact_peak_n"])) for k, v in out.items()}
     falls = {k: float(v[1]["fall_rate"]) for k, v in out.items()}
     reduction = {k: 100.0 * (1.0 - peak[k] / peak["spring_damper"]) for k in ("hierarchical", "paper")}
     reached = reduction["hierarchical"] >= 50.0 and falls["hierarchical"] == 0.0
 
     def text(k):
-        return (f"{-reduction[k]:+.1f} % (median peak {peak[k]:.0f} N vs {peak['spring_damper']:.0f} N); "
-                f"falls {falls[k]:.0%}")
+        return (f"{-reduction[k]:+.1f} % (median landing peak {peak[k]:.0f} N vs "
+                f"{peak['spring_damper']:.0f} N; whole course {course_peak[k]:.0f} vs "
+                f"{course_peak['spring_damper']:.0f} N); falls {falls[k]:.0%}")
 
     return {
         "paper": "-53.6 % max contact force; spring-damper falls",
@@ -137,7 +169,8 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
         f"falls {falls['position']:.0%}",
         "unit": "% of peak vertical foot force",
         "reached": bool(reached),
-        "values": {"peak_median_n": peak, "fall_rate": falls, "reduction_pct": reduction["hierarchical"],
+        "values": {"peak_median_n": peak, "course_peak_median_n": course_peak, "peak_window_s": list(window),
+                   "fall_rate": falls, "reduction_pct": reduction["hierarchical"],
                    "paper_reduction_pct": reduction["paper"]},
         "results": {k: v[0] for k, v in out.items()},
     }

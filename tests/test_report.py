@@ -174,7 +174,8 @@ def test_reproduce_reports_the_paper_controller_beside_hierarchical(tmp_path, mo
     def fake_run(cfg, show_progress):
         name, n = cfg.run.controller, cfg.run.batch
         runs.append((name, dict(cfg.controller)))
-        res = SimpleNamespace(metrics={"impact_peak_n": np.full(n, peak[name]), "fall_time_s": np.full(n, np.inf)},
+        res = SimpleNamespace(metrics={"impact_peak_n": np.full(n, 2.0 * peak[name]),
+                                       "window_peak_fz_n": np.full((n, 2), peak[name]), "fall_time_s": np.full(n, np.inf)},
                               terrain={"sign": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)})
         falls = int(name == "paper")
         return res, {"fall_rate": falls / n, "worlds": n, "falls": falls, "speed_kmh": 4.0, "zmp_rms_m": 0.01,

@@ -43,6 +43,9 @@ class EngineConfig:
     # stop (jax.lax.stop_gradient on the carried state) between them; 0 = one window.
     window_steps: int = 0
     surrogate: metrics_lib.SurrogateConfig = field(default_factory=metrics_lib.SurrogateConfig)
+    # [start, end) of the samples that ``window_peak_fz_n`` counts [s]: an experiment's event (the
+    # landing onto Fig. 10's stair) without the rest of its course.
+    peak_window_s: tuple[float, float] = (0.0, float("inf"))
     # Sensors in every physics substep, as plain ``mjx.step`` computes them (one step in the
     # compiled loop).  False computes them in the last substep of each control period only, the
     # one whose values the controller reads; sensors do not feed back into the physics, so a
@@ -63,6 +66,9 @@ class EngineConfig:
         for name in ("trace_every", "window_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"engine.{name}: must be >= 0, got {getattr(self, name)}")
+        w = self.peak_window_s
+        if len(w) != 2 or not 0.0 <= w[0] < w[1]:
+            raise ValueError(f"engine.peak_window_s: must be [start, end) with 0 <= start < end, got {list(w)}")
         if self.scan_unroll < 1:
             raise ValueError(f"engine.scan_unroll: must be >= 1, got {self.scan_unroll}")
         for name in ("joint_noise_rad", "ft_noise_n"):
@@ -322,6 +328,7 @@ def make_rollout(
                 weight_n=weight_n,
                 wrench=obs.wrench,
                 sur=cfg.surrogate,
+                peak_window_s=cfg.peak_window_s,
             )
             trace = None
             if cfg.trace_every:
