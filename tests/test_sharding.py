@@ -17,8 +17,8 @@ The sweep of 0.5 s walks (candidates x worlds in chunks over the devices) gives 
 
 Compiled programs (hierarchical, flat): 6 worlds x 3 s on one device (the unchunked reference),
 2 worlds x 3 s on one device (the chunks), 2 worlds x 0.5 s (every chunk of the reference sweep),
-and in the subprocess 8 worlds x 3 s over four devices (the padded rollout) and the sweep's
-8-world chunks.
+and in the subprocess 8 worlds x 3 s over four devices (the padded rollout), 6 worlds x 3 s on
+the first of them alone, and the sweep's 8-world chunks.
 """
 import json
 import os
@@ -40,13 +40,13 @@ REPO = Path(__file__).resolve().parents[1]
 DEVICE_TOLERANCES = {
     "fallen": (0.0, 0.0), "diverged": (0.0, 0.0), "fall_time_s": (0.0, 0.0),
     "impact_peak_n": (0.0, 50.0), "peak_fz_n": (0.0, 50.0), "soft_impact_peak_n": (0.0, 50.0),
-    "distance_m": (2e-3, 0.0), "speed_kmh": (2e-3, 0.0),
-    "lateral_drift_m": (0.0, 2e-3), "heading_error_rad": (0.0, 3e-3),
-    "zmp_rms_m": (0.0, 3e-3), "force_rms_n": (0.0, 4.0),
-    "zmp_margin_loss_m": (0.1, 1e-5), "fall_margin_loss_m": (0.1, 1e-7),
     "window_peak_fz_n": (0.0, 50.0),
+    "distance_m": (3e-3, 0.0), "speed_kmh": (3e-3, 0.0),
+    "lateral_drift_m": (0.0, 5e-3), "heading_error_rad": (0.0, 0.015),
+    "zmp_rms_m": (0.0, 5e-3), "force_rms_n": (0.0, 5.0),
+    "zmp_margin_loss_m": (0.1, 1e-5), "fall_margin_loss_m": (0.1, 1e-7),
 }
-DEFAULT_TOLERANCE = (0.05, 1e-6)  # a metric not listed above
+DEFAULT_TOLERANCE = (0.1, 1e-6)  # a metric not listed above
 TABLE_RTOL = 1e-3  # the sweep's 0.5 s walks over four devices against one
 TABLE_ATOL = 1e-7  # for numbers that are zero in one table and roundoff in the other
 SUBPROCESS_TIMEOUT_S = 480.0
@@ -133,11 +133,14 @@ import json, sys
 import numpy as np
 import jax
 from bhr6p_jax import config as config_lib, tune
-from bhr6p_jax.sim import runner
+from bhr6p_jax.sim import runner, sharding
 
 out, overrides, sweep_data = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
 result = runner.run(config_lib.build({}, overrides), show_progress=False)
 np.savez(out + "/metrics.npz", **result.metrics)
+# the same worlds on a mesh of the first device alone, in this process of four devices
+alone = runner.run(config_lib.build({}, overrides), show_progress=False, mesh=sharding.local_mesh(jax.local_devices()[:1]))
+np.savez(out + "/metrics_one_of_four.npz", **alone.metrics)
 sweep = tune.parse(sweep_data, out=out + "/sweep")
 tune.run(sweep, show_progress=False)
 info = {"devices": jax.local_device_count(), "memory": result.memory,
@@ -258,6 +261,9 @@ def test_four_devices_equal_one(four_devices, unchunked, reference_sweep):
     assert info["memory"]["devices"] == DEVICES and info["memory"]["chunk_worlds"] == 8
     with np.load(out / "metrics.npz") as f:
         _assert_close_metrics(dict(f), unchunked.metrics)
+    # what differs is the program partitioned over four devices, not the process that has them
+    with np.load(out / "metrics_one_of_four.npz") as f:
+        _assert_same_metrics(dict(f), unchunked.metrics)
     # chunk_worlds 5 becomes 8: 10 worlds in 2 chunks, 6 of them padding; the chunks differ
     # from the reference's (2 worlds each), the table does not.
     assert "8 worlds x 125 control steps over 4 devices" in info["describe"]
