@@ -141,6 +141,8 @@ class RunConfig:
 
 
 SECTIONS = ("run", "gait", "engine", "controller")
+# Engine settings that the program sets, never a file: a saved config leaves them out.
+ENGINE_NOT_IN_FILES = ("control_dt_s", "walk_start_s", "peak_window_s")
 
 
 def read_text(path: str | Path, what: str = "config file") -> str:
@@ -215,8 +217,7 @@ def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -
             raise ConfigError(f"engine.{derived} is not set directly: it follows {source}")
     if "peak_window_s" in merged["engine"]:
         raise ConfigError("engine.peak_window_s is not set in a config: an experiment sets it (reproduce fig10)")
-    engine = from_mapping(EngineConfig, merged["engine"], "engine",
-                          hidden=("control_dt_s", "walk_start_s", "peak_window_s"))
+    engine = from_mapping(EngineConfig, merged["engine"], "engine", hidden=ENGINE_NOT_IN_FILES)
     ctrl = merged["controller"]
     if not isinstance(ctrl, Mapping):
         raise ConfigError("controller: expected a mapping of dotted parameter names to values")

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bhr6p_jax import progress
-from bhr6p_jax.config import ConfigError, RunConfig
+from bhr6p_jax.config import ENGINE_NOT_IN_FILES, ConfigError, RunConfig
 from bhr6p_jax.sim import engine, sharding
 
 DEFAULT_TRACE_EVERY = 5  # 20 ms between trace samples at the 4 ms control period
@@ -364,7 +364,7 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
     resolved = {
         "run": dataclasses.asdict(cfg.run),
         "gait": dataclasses.asdict(cfg.gait),
-        "engine": {k: v for k, v in dataclasses.asdict(cfg.engine).items() if k not in ("control_dt_s", "walk_start_s")},
+        "engine": {k: v for k, v in dataclasses.asdict(cfg.engine).items() if k not in ENGINE_NOT_IN_FILES},
         "controller": dict(cfg.controller),
     }
     files = {
