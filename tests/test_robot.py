@@ -50,7 +50,7 @@ def stand_run(model):
     """C MuJoCo, servos holding the stand keyframe for STAND_TIME_S; per-step records."""
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, rc.STAND_KEY_ID)
-    allowed = set(rc.SOLE_GEOM_IDS.ravel()) | {rc.FLOOR_GEOM_ID}
+    allowed = set(rc.SOLE_GEOM_IDS.ravel()) | {rc.FLOOR_GEOM_ID}  # the edges touch course boxes only
     contact_geoms = set()
     pelvis_z, tilt = [], []
     ankle_xy0 = None
@@ -127,10 +127,13 @@ def test_only_soles_collide(model):
     robot = model.geom_bodyid != 0
     sole = np.zeros(model.ngeom, bool)
     sole[rc.SOLE_GEOM_IDS.ravel()] = True
-    assert (model.geom_contype[robot & ~sole] == 0).all()
+    edge = np.zeros(model.ngeom, bool)
+    edge[rc.SOLE_EDGE_GEOM_IDS.ravel()] = True
+    assert (model.geom_contype[robot & ~sole & ~edge] == 0).all()
     assert (model.geom_conaffinity[robot] == 0).all()
     assert (model.geom_contype[sole] == 1).all()
-    np.testing.assert_allclose(model.geom_size[sole, 0], rc.SOLE_EDGE_RADIUS_M)
+    assert (model.geom_contype[edge] == 2).all()  # course boxes only: not the floor (conaffinity 1)
+    np.testing.assert_allclose(model.geom_size[sole, 0], rc.SOLE_SPHERE_RADIUS_M)
     floor = rc.FLOOR_GEOM_ID
     assert model.geom_contype[floor] == 0 and model.geom_conaffinity[floor] == 1
 
@@ -145,7 +148,7 @@ def test_mass_height_com(model):
     assert 0.78 <= data.subtree_com[rc.PELVIS_BODY_ID, 2] <= 0.82
     trunk_com_above_pelvis = model.body_ipos[rc.PELVIS_BODY_ID, 2]
     assert 0.01 <= trunk_com_above_pelvis <= 0.1
-    sole_bottoms = data.geom_xpos[rc.SOLE_GEOM_IDS.ravel(), 2] - rc.SOLE_EDGE_RADIUS_M
+    sole_bottoms = data.geom_xpos[rc.SOLE_GEOM_IDS.ravel(), 2] - rc.SOLE_SPHERE_RADIUS_M
     np.testing.assert_allclose(sole_bottoms, 0.0, atol=1e-9)
 
 

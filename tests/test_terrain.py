@@ -226,6 +226,43 @@ def test_sphere_dropped_on_stair_rests_at_its_height():
         assert np.linalg.norm(d.qvel[m.body("probe").dofadr[0]:][:3]) < 1e-2
 
 
+EDGE_STAND_TILT_DEG = 2.0  # a sole resting on a stair's edge: the capsules sit 2 mm above the sole plane
+EDGE_TIP_TILT_DEG = 5.0  # the same sole without its edges, tipped back over the edge onto its heel
+
+
+def _sole_probe_tilt_deg(with_edges: bool) -> float:
+    """A copy of the robot's left sole (its corner spheres and edges), 5 kg with its CoM 5 cm
+    ahead of the ankle, set down flat on a 4 cm stair with its heel 4.5 cm past the edge: the
+    CoM lies between the edge and the toe, so a rigid sole stands; its tilt after 1 s."""
+    spec = terrain.parse_spec({"kind": "stairs", "height_m": 0.04, "start_x_m": 1.0, "steps": 1, "profile": "up"})
+    _, mb, _, info = _sample(spec, 1)
+    robot = rc.load_model()
+    s = terrain.build_spec(spec)
+    probe = s.worldbody.add_body(name="probe", pos=[0.0, 0.8, 1.0], mass=5.0, ipos=[0.05, 0.0, -0.05],
+                                 inertia=[0.01, 0.02, 0.02], explicitinertial=True)
+    probe.add_freejoint()
+    ids = list(rc.SOLE_GEOM_IDS[0]) + (list(rc.SOLE_EDGE_GEOM_IDS[0]) if with_edges else [])
+    for g in ids:
+        probe.add_geom(type=mujoco.mjtGeom(robot.geom_type[g]), size=robot.geom_size[g], pos=robot.geom_pos[g],
+                       quat=robot.geom_quat[g], contype=int(robot.geom_contype[g]), conaffinity=0)
+    m = terrain.compile_spec(s, spec)
+    terrain.set_world(spec, m, mb, 0)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, rc.STAND_KEY_ID)
+    adr = m.jnt_qposadr[m.body("probe").jntadr[0]]
+    edge_x = float(info["start_x_m"][0])
+    d.qpos[adr:adr + 7] = [edge_x + 0.07, 0.8, 0.04 + rc.ANKLE_TO_SOLE_M + 1e-3, 1.0, 0.0, 0.0, 0.0]
+    for _ in range(500):
+        mujoco.mj_step(m, d)
+    w = d.qpos[adr + 3]
+    return float(np.degrees(2.0 * np.arccos(min(1.0, abs(w)))))
+
+
+def test_a_sole_whose_heel_overhangs_a_stair_edge_stands_on_the_edge():
+    assert _sole_probe_tilt_deg(with_edges=True) < EDGE_STAND_TILT_DEG
+    assert _sole_probe_tilt_deg(with_edges=False) > EDGE_TIP_TILT_DEG
+
+
 def test_slope_plate_has_drawn_pitch_and_roll():
     spec = terrain.parse_spec({"kind": "slope", "alpha_deg": [-6.0, -2.0], "beta_deg": [-3.0, 3.0],
                                "length_m": [2.0, 4.0]})

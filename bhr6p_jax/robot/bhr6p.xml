@@ -51,9 +51,10 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
          joint; it also bounds the smallest joint inertia from below, which is what makes the stiff
          servos stable at a 2 ms step. -->
     <joint armature="0.2" damping="2"/>
-    <!-- Contact bits: only the sole capsules (contype=1, conaffinity=0) and the terrain
-         (contype=0, conaffinity=1) can make a pair, so MJX instantiates exactly
-         4 capsule x terrain-geom pairs and no self-collisions; every other robot geom is visual. -->
+    <!-- Contact bits: only the sole spheres (contype=1, conaffinity=0) and the terrain
+         (contype=0, conaffinity=1) can make a pair, and the sole edges (contype=2) only with
+         course boxes (conaffinity=3), so MJX instantiates 8 sphere x terrain-geom pairs, 4
+         capsule x box pairs on a course, and no self-collisions; every other robot geom is visual. -->
     <geom contype="0" conaffinity="0" group="1" material="body"/>
     <site group="4" size="0.01" rgba="1 0.2 0.2 1"/>
     <!-- Stiff position servos: the controllers only move references.  ctrlrange = joint range. -->
@@ -61,16 +62,26 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
     <default class="limb">
       <geom material="limb"/>
     </default>
-    <!-- Sole: a thin capsule along each long edge of the 0.27 x 0.16 m sole, bottoms on the sole
-         plane.  On flat or tilted ground a capsule touches at its two ends, so the support polygon
-         is the sole rectangle and a tilted foot touches with an edge or a corner as a rigid sole
-         would; across a stair's edge it touches the edge itself, so a foot whose heel overhangs
-         the edge stands on it as a rigid sole does (four corner spheres had nothing between heel
-         and toe: such a foot stood on its toe spheres alone and tipped back over the edge).
-         Capsule-plane, -box and -heightfield are cheap MJX collision functions (box soles need
-         box-box).  Radius 5 mm keeps the corners where the conventions put them. -->
+    <!-- Sole: 4 small spheres per foot, one at each corner of the 0.27 x 0.16 m sole, bottoms on the
+         sole plane.  Sphere-plane and sphere-heightfield are the cheapest MJX collision functions,
+         give a well-defined support polygon (the sole rectangle), and a tilted foot touches with an
+         edge or a corner just as a rigid sole would.  Radius 5 mm keeps the corners where the
+         conventions put them. -->
     <default class="sole">
-      <geom type="capsule" size="0.005" contype="1" conaffinity="0" condim="3"
+      <geom type="sphere" size="0.005" contype="1" conaffinity="0" condim="3"
+            friction="1 0.005 0.0001" group="3" material="sole"/>
+    </default>
+    <!-- Sole edges: a thin capsule along each long edge of the sole between its corner spheres,
+         2 mm above the sole plane, colliding only with course boxes (contype 2).  Four corner
+         spheres leave nothing between heel and toe: a foot landing with its heel a centimetre
+         past a stair's edge stood on its toe spheres alone and tipped back over the edge, where
+         a rigid sole rests on the edge.  On a flat or tilted face the capsules stay clear (a
+         resting sphere sinks about 1.5 mm), so the sole still touches with its corners there;
+         across a box's edge they rest on the edge after at most 2 mm of tipping.  Heightfields
+         and the floor have no sharp convex edges to catch, and MJX keeps only the deepest of a
+         capsule's heightfield contacts, which made the force on a rough field jump. -->
+    <default class="sole_edge">
+      <geom type="capsule" size="0.005" contype="2" conaffinity="0" condim="3"
             friction="1 0.005 0.0001" group="3" material="sole"/>
     </default>
     <default class="sole_visual">
@@ -133,8 +144,12 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
                   <geom name="left_ankle_geom" type="box" size="0.04 0.03 0.04" pos="0 0 -0.05"/>
                   <geom name="left_sole_visual" class="sole_visual" size="0.135 0.08 0.01"
                         pos="0.02 0.02 -0.102"/>
-                  <geom name="left_sole_0" class="sole" fromto="-0.115 0.100 -0.107 0.155 0.100 -0.107"/>
-                  <geom name="left_sole_1" class="sole" fromto="-0.115 -0.060 -0.107 0.155 -0.060 -0.107"/>
+                  <geom name="left_sole_0" class="sole" pos="0.155 0.100 -0.107"/>
+                  <geom name="left_sole_1" class="sole" pos="0.155 -0.060 -0.107"/>
+                  <geom name="left_sole_2" class="sole" pos="-0.115 -0.060 -0.107"/>
+                  <geom name="left_sole_3" class="sole" pos="-0.115 0.100 -0.107"/>
+                  <geom name="left_edge_0" class="sole_edge" fromto="-0.105 0.100 -0.105 0.145 0.100 -0.105"/>
+                  <geom name="left_edge_1" class="sole_edge" fromto="-0.105 -0.060 -0.105 0.145 -0.060 -0.105"/>
                   <site name="left_corner_0" class="corner" pos="0.155 0.100 -0.112"/>
                   <site name="left_corner_1" class="corner" pos="0.155 -0.060 -0.112"/>
                   <site name="left_corner_2" class="corner" pos="-0.115 -0.060 -0.112"/>
@@ -173,8 +188,12 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
                   <geom name="right_ankle_geom" type="box" size="0.04 0.03 0.04" pos="0 0 -0.05"/>
                   <geom name="right_sole_visual" class="sole_visual" size="0.135 0.08 0.01"
                         pos="0.02 -0.02 -0.102"/>
-                  <geom name="right_sole_0" class="sole" fromto="-0.115 0.060 -0.107 0.155 0.060 -0.107"/>
-                  <geom name="right_sole_1" class="sole" fromto="-0.115 -0.100 -0.107 0.155 -0.100 -0.107"/>
+                  <geom name="right_sole_0" class="sole" pos="0.155 0.060 -0.107"/>
+                  <geom name="right_sole_1" class="sole" pos="0.155 -0.100 -0.107"/>
+                  <geom name="right_sole_2" class="sole" pos="-0.115 -0.100 -0.107"/>
+                  <geom name="right_sole_3" class="sole" pos="-0.115 0.060 -0.107"/>
+                  <geom name="right_edge_0" class="sole_edge" fromto="-0.105 0.060 -0.105 0.145 0.060 -0.105"/>
+                  <geom name="right_edge_1" class="sole_edge" fromto="-0.105 -0.100 -0.105 0.145 -0.100 -0.105"/>
                   <site name="right_corner_0" class="corner" pos="0.155 0.060 -0.112"/>
                   <site name="right_corner_1" class="corner" pos="0.155 -0.100 -0.112"/>
                   <site name="right_corner_2" class="corner" pos="-0.115 -0.100 -0.112"/>

@@ -94,9 +94,11 @@ def _read_constants(model: mujoco.MjModel) -> dict:
         model, site, [[f"{leg}_corner_{k}" for k in range(NUM_SOLE_CORNERS)] for leg in LEG_NAMES])
     c["SOLE_GEOM_IDS"] = _ids(
         model, mujoco.mjtObj.mjOBJ_GEOM,
-        [[f"{leg}_sole_{k}" for k in range(NUM_SOLE_EDGES)] for leg in LEG_NAMES])
+        [[f"{leg}_sole_{k}" for k in range(NUM_SOLE_CORNERS)] for leg in LEG_NAMES])
+    c["SOLE_EDGE_GEOM_IDS"] = _ids(
+        model, mujoco.mjtObj.mjOBJ_GEOM, [[f"{leg}_edge_{k}" for k in range(NUM_SOLE_EDGES)] for leg in LEG_NAMES])
     c["FLOOR_GEOM_ID"] = int(model.geom("floor").id)
-    c["SOLE_EDGE_RADIUS_M"] = float(model.geom_size[c["SOLE_GEOM_IDS"][0, 0], 0])
+    c["SOLE_SPHERE_RADIUS_M"] = float(model.geom_size[c["SOLE_GEOM_IDS"][0, 0], 0])
 
     c["TOTAL_MASS_KG"] = float(model.body_subtreemass[c["PELVIS_BODY_ID"]])
     c["GRAVITY_MPS2"] = float(-model.opt.gravity[2])
@@ -195,9 +197,12 @@ FT_SITE_IDS: np.ndarray = _C["FT_SITE_IDS"]
 SOLE_CORNER_SITE_IDS: np.ndarray = _C["SOLE_CORNER_SITE_IDS"]
 """(2, 4) sole-corner sites on the sole plane, paper order (a, d), (a, -b), (-c, -b), (-c, d)."""
 SOLE_GEOM_IDS: np.ndarray = _C["SOLE_GEOM_IDS"]
-"""(2, 2) the only robot geoms that collide: capsules along the long edges of each sole (the +y side, the -y side)."""
+"""(2, 4) the corner spheres of the soles, same order as the corner sites: with the edges below,
+the only robot geoms that collide."""
+SOLE_EDGE_GEOM_IDS: np.ndarray = _C["SOLE_EDGE_GEOM_IDS"]
+"""(2, 2) capsules along each sole's long edges (+y side, -y side) that touch course boxes only."""
 FLOOR_GEOM_ID: int = _C["FLOOR_GEOM_ID"]
-SOLE_EDGE_RADIUS_M: float = _C["SOLE_EDGE_RADIUS_M"]
+SOLE_SPHERE_RADIUS_M: float = _C["SOLE_SPHERE_RADIUS_M"]
 
 TOTAL_MASS_KG: float = _C["TOTAL_MASS_KG"]
 GRAVITY_MPS2: float = _C["GRAVITY_MPS2"]

@@ -5,10 +5,10 @@ platform size) and on the range limits that bound it (the heightfield's elevatio
 depth of the catch floor), never on a draw: every world of a batch shares one compiled program,
 and :func:`bhr6p_jax.terrain.sample_worlds` varies geom poses (and sizes) or heightfield data.
 
-Terrain geoms only receive contacts (contype 0, conaffinity 1), like the floor, so they pair with
-the 4 sole edges (capsules) only.  Where a kind has more than a few terrain geoms, the MJX numeric
+Terrain geoms only receive contacts (contype 0), like the floor, so they pair with the 8 sole
+spheres (conaffinity 1) and, course boxes alone (conaffinity 3), with the 4 sole edges.  Where a kind has more than a few terrain geoms, the MJX numeric
 ``max_contact_points`` keeps the solver to the closest contacts (:data:`CONTACTS_PER_SOLE`
-per sole edge); C MuJoCo ignores it.
+per sole sphere); C MuJoCo ignores it.
 """
 from __future__ import annotations
 
@@ -27,13 +27,17 @@ HFIELD = "terrain_hfield"
 PLATFORM_BODY = "terrain_platform"
 PLATFORM_THICKNESS_M = 0.1
 
-CONTACTS_PER_SOLE = {"course": 4, "rough": 4, "platform": 2}
-"""Contacts one sole edge (a capsule) may need at once: across a course edge it touches two
-boxes, two contacts each; a heightfield emits up to 4 per capsule; on the platform it touches the
-plate (or, once fallen off, the catch floor) at its two ends.  MJX keeps the deepest contacts; it
-reports a separated capsule and box at distance 1, so touching pairs always win."""
-FLOOR_CONTACTS_PER_SOLE = 2
-"""A capsule on a plane touches it at both ends."""
+CONTACTS_PER_SOLE = {"course": 3, "rough": 4, "platform": 1}
+"""Contacts one sole sphere may need at once: at a course edge it touches two boxes (one
+spare), a heightfield emits up to 4 per sphere, on the platform it touches the plate (or, once
+fallen off, the catch floor).  MJX keeps the deepest contacts; it reports a separated sphere and
+box at distance 1, so touching pairs always win."""
+
+EDGE_CONTACTS_ON_COURSE = 4
+"""Contacts one sole edge (a capsule) may need at once on a course: across a box's edge it
+touches two boxes, two contacts each."""
+COURSE_CONAFFINITY = 3
+"""Course boxes pair with the sole spheres (contype 1) and the sole edges (contype 2)."""
 
 COURSE_KINDS = ("stairs", "slope", "mixed")
 
@@ -75,8 +79,9 @@ def build_spec(spec: TerrainSpec) -> mujoco.MjSpec:
         for i, name in enumerate(piece_geom_names(spec)):
             body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX,
                           size=[0.5, course.HALF_WIDTH_M, 0.5 * course.THICKNESS_M],
-                          pos=[0.0, 0.0, -course.BURY_M], rgba=_piece_rgba(i), **contact)
-        _limit_contacts(s, len(piece_geom_names(spec)), CONTACTS_PER_SOLE["course"])
+                          pos=[0.0, 0.0, -course.BURY_M], rgba=_piece_rgba(i),
+                          **dict(contact, conaffinity=COURSE_CONAFFINITY))
+        _limit_contacts(s, len(piece_geom_names(spec)), CONTACTS_PER_SOLE["course"], EDGE_CONTACTS_ON_COURSE)
     elif spec.kind == "rough":
         rows, cols = hfield_shape(p)
         s.add_hfield(name=HFIELD, size=rough.hfield_size(p), nrow=rows, ncol=cols,
@@ -95,12 +100,14 @@ def build_spec(spec: TerrainSpec) -> mujoco.MjSpec:
     return s
 
 
-def _limit_contacts(s: mujoco.MjSpec, terrain_per_sole: int, keep_per_sole: int) -> None:
+def _limit_contacts(s: mujoco.MjSpec, terrain_per_sole: int, keep_per_sole: int, keep_per_edge: int = 0) -> None:
     """Set MJX's ``max_contact_points`` if it keeps fewer contacts than the model has: each sole
-    edge has ``terrain_per_sole`` terrain contacts plus those with the floor."""
-    if keep_per_sole < terrain_per_sole + FLOOR_CONTACTS_PER_SOLE:
+    sphere has ``terrain_per_sole`` terrain contacts plus one with the floor; on a course each
+    sole edge adds ``keep_per_edge``."""
+    if keep_per_sole < terrain_per_sole + 1:
         n_soles = int(np.asarray(rc.SOLE_GEOM_IDS).size)
-        s.add_numeric(name="max_contact_points", data=[float(n_soles * keep_per_sole)])
+        n_edges = int(np.asarray(rc.SOLE_EDGE_GEOM_IDS).size)
+        s.add_numeric(name="max_contact_points", data=[float(n_soles * keep_per_sole + n_edges * keep_per_edge)])
 
 
 def allow_moving_geoms(m: mujoco.MjModel, spec: TerrainSpec) -> None:
