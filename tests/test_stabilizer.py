@@ -154,31 +154,29 @@ def test_capture_point_moves_the_desired_zmp_toward_the_error():
     assert d_tau == pytest.approx(-float(corr.zmp_shift_m[0]) * float(plan_t.wrench_des[0, 0]), rel=1e-3)
 
 
-SHIFT_STEP_TOL_M = 0.005  # the largest period-to-period move of the desired ZMP under a bouncing foot
+RATE_FREE_TOL_M = 1e-3  # float32 slack on the desired ZMP's move under a bouncing foot
 
 
-def test_a_bouncing_landing_foot_does_not_swing_the_desired_zmp():
-    """A foot landed 5 cm short of its plan bounces (loaded every other period): the CoM error,
-    read against each foot by its low-passed load, moves smoothly; read by the raw load shares it
-    jumped by the foot's placement error each period and the desired ZMP swung with it."""
+def test_a_bouncing_landing_foot_moves_the_desired_zmp_only_by_its_share():
+    """A foot landed 5 cm short of its plan bounces (loaded every other period) while nothing
+    moves: the CoM error against each foot stands still, so the desired ZMP moves by no more
+    than the swing of the foot's load share times its placement error.  The rate of the mixed
+    error took each swing for a motion of the CoM and moved it by several times that."""
     k = _first((PLAN.support.min(-1) > 0.5) & (PLAN.time_s > GAIT.stand_s + GAIT.step_period_s))
     plan_t = _plan_at(k)
-    ankle = plan_t.ankle_pos_m.at[1, 0].add(-0.05)
+    placement_m = 0.05
+    ankle = plan_t.ankle_pos_m.at[1, 0].add(-placement_m)
     q = engine.joint_references(plan_t.pelvis_pos_m, ankle, jnp.zeros((2, 3)))
-
-    def largest_move(load_filter_s):
-        cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False),
-                                  force_difference=st.ForceDifferenceConfig(on=False),
-                                  dcm=st.DcmConfig(load_filter_s=load_filter_s))
-        step = jax.jit(lambda s, o: st.stabilizer_step(cfg, s, o, plan_t, DT_S))
-        state, shifts = st.stabilizer_init()._replace(load_share=jnp.array([1.0, 0.0])), []
-        for i in range(40):
-            corr, state = step(state, _obs(plan_t, q, (300.0, 300.0 if i % 2 == 0 else 0.0)))
-            shifts.append(float(corr.zmp_shift_m[0]))
-        return float(np.max(np.abs(np.diff(shifts))))
-
-    assert largest_move(st.DcmConfig().load_filter_s) < SHIFT_STEP_TOL_M
-    assert largest_move(1e-4) > 4 * SHIFT_STEP_TOL_M  # the raw shares: the swing this prevents
+    cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), force_difference=st.ForceDifferenceConfig(on=False))
+    step = jax.jit(lambda s, o: st.stabilizer_step(cfg, s, o, plan_t, DT_S))
+    state, shifts, shares = st.stabilizer_init(), [], []
+    for i in range(40):
+        corr, state = step(state, _obs(plan_t, q, (300.0, 300.0 if i % 2 == 0 else 0.0)))
+        shifts.append(float(corr.zmp_shift_m[0]))
+        shares.append(float(state.load_share[1] / np.sum(np.asarray(state.load_share))))
+    moves, swings = np.abs(np.diff(shifts))[5:], np.abs(np.diff(shares))[5:]
+    assert np.max(swings) > 0.1  # the foot does bounce
+    assert np.all(moves <= cfg.dcm.gain * placement_m * swings + RATE_FREE_TOL_M)
 
 
 def test_off_changes_nothing():

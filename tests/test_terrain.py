@@ -226,7 +226,7 @@ def test_sphere_dropped_on_stair_rests_at_its_height():
         assert np.linalg.norm(d.qvel[m.body("probe").dofadr[0]:][:3]) < 1e-2
 
 
-EDGE_STAND_TILT_DEG = 2.0  # a sole resting on a stair's edge: the capsules sit 2 mm above the sole plane
+EDGE_STAND_TILT_DEG = 2.0  # a sole resting on a stair's edge: the capsules sit 4 mm above the sole plane
 EDGE_TIP_TILT_DEG = 5.0  # the same sole without its edges, tipped back over the edge onto its heel
 
 

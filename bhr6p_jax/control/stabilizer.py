@@ -133,14 +133,14 @@ class DcmConfig:
     gain: ZMP shift per metre of DCM error (dimensionless).
     velocity_filter_s: time constant of the CoM-error rate's low-pass [s].
     load_filter_s: time constant of the low-pass on the feet's load shares that weight the
-      CoM error [s].
+      CoM error [s] (a long one lags the load's transfer: ``benchmarks/RESULTS.md``).
     limit_x_m, limit_y_m: bounds on the ZMP shift [m].
     """
 
     on: bool = True
     gain: float = 1.0
     velocity_filter_s: float = 0.03
-    load_filter_s: float = 0.03
+    load_filter_s: float = 0.004
     limit_x_m: float = 0.06
     limit_y_m: float = 0.04
 
@@ -440,12 +440,12 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     if cfg.dcm_on:
         dc = cfg.dcm
         load = jnp.maximum(fz, 0.0)
-        # The CoM error is read against each foot in proportion to its (low-passed) load, and its
-        # rate is the same mix of the rates against each foot.  A landing foot is rarely where it
-        # was planned, so the error against it differs from the error against the standing foot
-        # by its placement error; the raw shares jump with its bounces, and the rate of the mixed
-        # error then took each jump for a motion of the CoM: the desired ZMP swung by its full
-        # limit at half the control rate (``benchmarks/RESULTS.md``).
+        # The CoM error is read against each foot in proportion to its load, and its rate is the
+        # same mix of the rates against each foot.  A landing foot is rarely where it was
+        # planned, so the error against it differs from the error against the standing foot by
+        # its placement error; the shares jump with its bounces, and the rate of the mixed error
+        # took each jump for a motion of the CoM: the desired ZMP swung by its full limit at half
+        # the control rate (``benchmarks/RESULTS.md``).
         share_now = load / jnp.maximum(jnp.sum(load), 1e-6)
         share = jnp.where(jnp.sum(load) > tcfg.touchdown_force_n,
                           state.load_share + (1.0 - math.exp(-dt_s / dc.load_filter_s)) * (share_now - state.load_share),

@@ -228,7 +228,8 @@ class Terrain:
     Stairs and plates are the courses of :mod:`bhr6p_jax.terrain.course`, sampled on the grid
     (exact for plates, whose faces are planes; a riser becomes a face one cell wide); rough
     ground is :mod:`bhr6p_jax.terrain.rough`'s wave field on the same grid.  One collision
-    function (sphere-heightfield; the sole edges touch course boxes only) serves every kind, which keeps the program small.
+    function (sphere-heightfield) serves every kind, which keeps the program small; the sole's
+    edge capsules touch course boxes only, so here a foot over a riser stands on its corners.
     """
 
     model: Any  # mujoco.MjModel

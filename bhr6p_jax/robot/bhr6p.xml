@@ -72,14 +72,15 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
             friction="1 0.005 0.0001" group="3" material="sole"/>
     </default>
     <!-- Sole edges: a thin capsule along each long edge of the sole between its corner spheres,
-         2 mm above the sole plane, colliding only with course boxes (contype 2).  Four corner
+         4 mm above the sole plane, colliding only with course boxes (contype 2).  Four corner
          spheres leave nothing between heel and toe: a foot landing with its heel a centimetre
          past a stair's edge stood on its toe spheres alone and tipped back over the edge, where
-         a rigid sole rests on the edge.  On a flat or tilted face the capsules stay clear (a
-         resting sphere sinks about 1.5 mm), so the sole still touches with its corners there;
-         across a box's edge they rest on the edge after at most 2 mm of tipping.  Heightfields
-         and the floor have no sharp convex edges to catch, and MJX keeps only the deepest of a
-         capsule's heightfield contacts, which made the force on a rough field jump. -->
+         a rigid sole rests on the edge.  On a flat or tilted face the capsules stay clear of the
+         ground even under a landing's load (a standing foot's spheres sink about 0.5 mm), so the
+         sole still touches with its corners there; across a box's edge they rest on the edge
+         after about a degree of tipping.  Heightfields and the floor have no sharp convex edges
+         to catch, and MJX keeps only the deepest of a capsule's heightfield contacts, which
+         made the force on a rough field jump. -->
     <default class="sole_edge">
       <geom type="capsule" size="0.005" contype="2" conaffinity="0" condim="3"
             friction="1 0.005 0.0001" group="3" material="sole"/>
@@ -148,8 +149,8 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
                   <geom name="left_sole_1" class="sole" pos="0.155 -0.060 -0.107"/>
                   <geom name="left_sole_2" class="sole" pos="-0.115 -0.060 -0.107"/>
                   <geom name="left_sole_3" class="sole" pos="-0.115 0.100 -0.107"/>
-                  <geom name="left_edge_0" class="sole_edge" fromto="-0.105 0.100 -0.105 0.145 0.100 -0.105"/>
-                  <geom name="left_edge_1" class="sole_edge" fromto="-0.105 -0.060 -0.105 0.145 -0.060 -0.105"/>
+                  <geom name="left_edge_0" class="sole_edge" fromto="-0.105 0.100 -0.103 0.145 0.100 -0.103"/>
+                  <geom name="left_edge_1" class="sole_edge" fromto="-0.105 -0.060 -0.103 0.145 -0.060 -0.103"/>
                   <site name="left_corner_0" class="corner" pos="0.155 0.100 -0.112"/>
                   <site name="left_corner_1" class="corner" pos="0.155 -0.060 -0.112"/>
                   <site name="left_corner_2" class="corner" pos="-0.115 -0.060 -0.112"/>
@@ -192,8 +193,8 @@ pelvis frame, whole-robot CoM about 0.80 m above the ground with straight legs).
                   <geom name="right_sole_1" class="sole" pos="0.155 -0.100 -0.107"/>
                   <geom name="right_sole_2" class="sole" pos="-0.115 -0.100 -0.107"/>
                   <geom name="right_sole_3" class="sole" pos="-0.115 0.060 -0.107"/>
-                  <geom name="right_edge_0" class="sole_edge" fromto="-0.105 0.060 -0.105 0.145 0.060 -0.105"/>
-                  <geom name="right_edge_1" class="sole_edge" fromto="-0.105 -0.100 -0.105 0.145 -0.100 -0.105"/>
+                  <geom name="right_edge_0" class="sole_edge" fromto="-0.105 0.060 -0.103 0.145 0.060 -0.103"/>
+                  <geom name="right_edge_1" class="sole_edge" fromto="-0.105 -0.100 -0.103 0.145 -0.100 -0.103"/>
                   <site name="right_corner_0" class="corner" pos="0.155 0.060 -0.112"/>
                   <site name="right_corner_1" class="corner" pos="0.155 -0.100 -0.112"/>
                   <site name="right_corner_2" class="corner" pos="-0.115 -0.100 -0.112"/>
