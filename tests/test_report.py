@@ -100,7 +100,9 @@ def test_sweep_report(sweep):
     assert data["pareto"] and all(p["fall_rate"] >= 0.0 for p in data["pareto"])
     assert {"typical", "worst"} <= set(data["traces"])
     page = html.read_text()
-    assert page.count('src="data:image/png;base64,') == len(data["figures"])
+    gifs = [f for f in data["figures"] if f.endswith(".gif")]  # the worst world's clip
+    assert page.count('src="data:image/png;base64,') == len(data["figures"]) - len(gifs)
+    assert page.count('src="data:image/gif;base64,') == len(gifs)
     if data["snapshots"]["rendered"]:
         assert "tiny_snapshots.png" in data["figures"]
     else:
