@@ -446,8 +446,9 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # its placement error; the shares jump with its bounces, and the rate of the mixed error
         # took each jump for a motion of the CoM: the desired ZMP swung by its full limit at half
         # the control rate (``benchmarks/RESULTS.md``).
+        loaded = jnp.sum(load) > tcfg.touchdown_force_n
         share_now = load / jnp.maximum(jnp.sum(load), 1e-6)
-        share = jnp.where(jnp.sum(load) > tcfg.touchdown_force_n,
+        share = jnp.where(loaded,
                           state.load_share + (1.0 - math.exp(-dt_s / dc.load_filter_s)) * (share_now - state.load_share),
                           state.load_share)
         w_load = share / jnp.maximum(jnp.sum(share), 1e-6)
@@ -456,7 +457,6 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         rel_plan = pelvis_plan[None, :2] - ankle_plan[:, :2]
         foot_err = rel_meas - rel_plan
         foot_rate = jnp.clip((foot_err - state.foot_error_m) / dt_s, -1.0, 1.0)
-        loaded = jnp.sum(load) > tcfg.touchdown_force_n
         err = jnp.where(loaded, jnp.sum(w_load[:, None] * foot_err, axis=0), com_err)
         rate = jnp.where(loaded, jnp.sum(w_load[:, None] * foot_rate, axis=0), com_rate)
         com_rate = com_rate + (1.0 - math.exp(-dt_s / dc.velocity_filter_s)) * (rate - com_rate)
@@ -468,10 +468,10 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         total_fz = jnp.sum(obs.wrench_des[:, 0]).astype(dtype)
         zmp_des = jnp.asarray(plan_t.zmp_plan_m, dtype) + zmp_shift
         wrench_des = desired_wrench(zmp_des, ankle_plan[:, :2], support, total_fz).astype(obs.wrench_des.dtype)
+    else:
+        share = state.load_share
 
     # ---- foot-force difference -------------------------------------------------------------
-    if not cfg.dcm_on:
-        share = state.load_share
     fdiff = state.force_difference_m
     if cfg.force_difference_on:
         fc = cfg.force_difference
