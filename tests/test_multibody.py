@@ -1,5 +1,6 @@
 """The multibody ZMP of a plan (bhr6p_jax.planning.multibody) against C MuJoCo, and the preview
 servo's second stage (GaitConfig.multibody_passes) that brings it onto the plan's ZMP."""
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -41,3 +42,48 @@ def test_the_second_stage_puts_the_multibody_zmp_on_the_plan():
     # The legs' 12 kg make the cart-table plan's multibody ZMP centimetres off, mostly along x.
     assert cart_only[0] > 0.03
     np.testing.assert_array_less(two_passes, 0.25 * cart_only)
+
+
+WALK_TOL_RMS_M = 2e-3  # finite differences of float32 kinematics against C MuJoCo's momenta (1.1 mm seen)
+
+
+def _momentum_zmp_m(plan, dt_s):
+    """ZMP of the planned motion from C MuJoCo's whole-body linear and angular momentum: with the
+    robot's CoM c, momentum P and angular momentum H about the world origin,
+    p_x = (M g c_x - H'_y) / (P'_z + M g), p_y = (M g c_y + H'_x) / (P'_z + M g)."""
+    m = rc.load_model()
+    d = mujoco.MjData(m)
+    qpos = np.asarray(jax.vmap(multibody.planned_qpos, in_axes=(0, 0, None))(
+        plan.pelvis_pos_m, plan.ankle_pos_m, jnp.asarray(m.qpos0, jnp.float32)), float)
+    root = m.jnt_bodyid[0]
+    mass = m.body_subtreemass[root]
+    com, lin, ang = [], [], []
+    for i in range(len(qpos)):
+        i0, i1 = max(i - 1, 0), min(i + 1, len(qpos) - 1)
+        mujoco.mj_differentiatePos(m, d.qvel, (i1 - i0) * dt_s, qpos[i0], qpos[i1])
+        d.qpos[:] = qpos[i]
+        for fn in (mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel, mujoco.mj_subtreeVel):
+            fn(m, d)
+        c, p = d.subtree_com[root].copy(), mass * d.subtree_linvel[root]
+        com.append(c), lin.append(p), ang.append(d.subtree_angmom[root] + np.cross(c, p))
+    com, lin_rate, ang_rate = np.array(com), np.gradient(np.array(lin), dt_s, axis=0), np.gradient(np.array(ang), dt_s, axis=0)
+    fz = lin_rate[:, 2] + mass * multibody.GRAVITY_M_S2
+    return np.stack([(mass * multibody.GRAVITY_M_S2 * com[:, 0] - ang_rate[:, 1]) / fz,
+                     (mass * multibody.GRAVITY_M_S2 * com[:, 1] + ang_rate[:, 0]) / fz], axis=-1)
+
+
+def test_a_walking_plans_zmp_matches_c_mujocos_momentum_balance():
+    plan = make_plan(GAIT, DURATION_S)
+    zmp = np.asarray(multibody.multibody_zmp_m(plan.pelvis_pos_m, plan.ankle_pos_m, GAIT.control_dt_s))
+    reference = _momentum_zmp_m(plan, GAIT.control_dt_s)
+    walk = np.asarray(plan.time_s) > GAIT.stand_s
+    err = (zmp - reference)[walk][2:-2]
+    np.testing.assert_array_less(np.sqrt(np.mean(err ** 2, axis=0)), WALK_TOL_RMS_M)
+    # The bodies' spin is a real part of it: the point masses alone are further off than that.
+    r = multibody.body_com_positions_m(plan.pelvis_pos_m, plan.ankle_pos_m)
+    acc = multibody._second_difference(r, GAIT.control_dt_s)
+    mass = jnp.asarray(rc.load_model().body_mass, r.dtype)[None]
+    lift = mass * (acc[..., 2] + multibody.GRAVITY_M_S2)
+    points = np.asarray(jnp.sum(lift[..., None] * r[..., :2] - (mass * r[..., 2])[..., None] * acc[..., :2], axis=1)
+                        / jnp.sum(lift, axis=1)[:, None])
+    assert np.sqrt(np.mean((points - reference)[walk][2:-2, 0] ** 2)) > 3 * WALK_TOL_RMS_M

@@ -1,6 +1,7 @@
 """The walking stabilizer (bhr6p_jax.control.stabilizer): its kinematics against forward
 kinematics, the sign of each loop, the ground it latches, and its configuration."""
 import math
+from dataclasses import replace as dataclasses_replace
 
 import jax
 import jax.numpy as jnp
@@ -177,6 +178,28 @@ def test_a_bouncing_landing_foot_moves_the_desired_zmp_only_by_its_share():
     moves, swings = np.abs(np.diff(shifts))[5:], np.abs(np.diff(shares))[5:]
     assert np.max(swings) > 0.1  # the foot does bounce
     assert np.all(moves <= cfg.dcm.gain * placement_m * swings + RATE_FREE_TOL_M)
+
+
+def test_trunk_attitude_control_turns_the_standing_legs_trunk_against_its_tilt():
+    """A trunk pitched 0.05 rad on two standing feet: the correction integrates the tilt at
+    ``gain_per_s`` (less its leak), and the standing legs' IK takes the trunk turned back by it."""
+    cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), dcm=st.DcmConfig(on=False),
+                              force_difference=st.ForceDifferenceConfig(on=False),
+                              attitude=st.AttitudeConfig(on=True, gain_per_s=5.0, leak_s=1.0))
+    plan_t = _plan_at(10)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0), quat=_quat_pitch(0.05))
+    step = jax.jit(lambda s: st.stabilizer_step(cfg, s, obs, plan_t, DT_S))
+    state, c = st.stabilizer_init(), 0.0
+    for _ in range(50):
+        corr, state = step(state)
+        c = c + DT_S * (5.0 * 0.05 - c / 1.0)
+    assert float(state.attitude_rad[0]) == pytest.approx(c, rel=1e-3)
+    assert abs(float(state.attitude_rad[1])) < TILT_TOL_RAD
+    np.testing.assert_allclose(np.asarray(corr.ik_tilt_rad[:, 0]), -c, rtol=1e-3)  # w_imu is 0 on both feet
+    # Off (the default), nothing integrates.
+    corr, state = st.stabilizer_step(dataclasses_replace(cfg, attitude=st.AttitudeConfig()), st.stabilizer_init(),
+                                     obs, plan_t, DT_S)
+    assert not np.any(np.asarray(state.attitude_rad)) and not np.any(np.asarray(corr.ik_tilt_rad))
 
 
 def test_off_changes_nothing():

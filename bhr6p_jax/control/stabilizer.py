@@ -43,6 +43,14 @@ low-passed rate, the DCM error is ``xi = e + e_dot / omega``
 to ``limit_m``) and the desired foot wrench F^d redistributed from it, so
 Compliance and Balance, which track F^d, push the CoM back to the plan.
 
+**Trunk attitude control** (``attitude``, the body attitude control of Kajita 2010
+and hrpsys-base's Stabilizer).  The plan keeps the trunk upright, but the servos'
+stiffness and the ankles' compliance let it pitch and roll under the swing's
+reaction and on uneven ground.  A leaky integral of the IMU's trunk [pitch, roll]
+``c_dot = gain * tilt - c / leak_s`` (clipped to ``limit_rad``) rotates the trunk
+that the standing legs' inverse kinematics takes by ``-c``, so the standing legs
+turn the trunk back toward upright.
+
 **Foot-force difference control** (``force_difference``, Kajita 2010 Eq. 14).  In
 double support, ``dz_dot = ((F_L - F_R) - (F_L^d - F_R^d)) / damping - dz / relax_s``,
 applied as ``+dz/2`` to the left ankle's height and ``-dz/2`` to the right's:
@@ -179,6 +187,27 @@ class ForceDifferenceConfig:
 
 
 @dataclass(frozen=True)
+class AttitudeConfig:
+    """Trunk attitude control (module docstring).
+
+    gain_per_s: integral gain on the trunk's measured [pitch, roll] [1/s].
+    leak_s: time constant of the integral's leak toward zero [s].
+    limit_rad: bound on the correction [rad].
+    """
+
+    on: bool = False
+    gain_per_s: float = 5.0
+    leak_s: float = 1.0
+    limit_rad: float = 0.15
+
+    def validate(self):
+        _check("gain_per_s", 0.0 <= self.gain_per_s <= 100.0, f"must lie in [0, 100] 1/s, got {self.gain_per_s}")
+        _check("leak_s", 0.01 <= self.leak_s <= 100.0, f"must lie in [0.01, 100] s, got {self.leak_s}")
+        _check("limit_rad", 0.0 <= self.limit_rad <= 0.5, f"must lie in [0, 0.5] rad, got {self.limit_rad}")
+        return self
+
+
+@dataclass(frozen=True)
 class StabilizerConfig:
     """Static settings of the stabilizer (hashable; a change recompiles).
 
@@ -190,10 +219,11 @@ class StabilizerConfig:
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     dcm: DcmConfig = field(default_factory=DcmConfig)
     force_difference: ForceDifferenceConfig = field(default_factory=ForceDifferenceConfig)
+    attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
     com_height_m: float = 0.7
 
     def validate(self) -> "StabilizerConfig":
-        for name in ("terrain", "dcm", "force_difference"):
+        for name in ("terrain", "dcm", "force_difference", "attitude"):
             try:
                 getattr(self, name).validate()
             except ValueError as err:
@@ -213,6 +243,10 @@ class StabilizerConfig:
     @property
     def force_difference_on(self) -> bool:
         return self.on and self.force_difference.on
+
+    @property
+    def attitude_on(self) -> bool:
+        return self.on and self.attitude.on
 
 
 OFF = StabilizerConfig(on=False)
@@ -236,6 +270,7 @@ class StabilizerState(NamedTuple):
     force_difference_m: jnp.ndarray  # () dz
     offset_m: jnp.ndarray  # (2,) each ankle's ground offset last period
     load_share: jnp.ndarray  # (2,) low-passed share of the vertical load on each foot
+    attitude_rad: jnp.ndarray  # (2,) the trunk attitude correction c, [pitch, roll]
 
 
 def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
@@ -248,6 +283,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
         foot_error_m=z22,
         force_difference_m=jnp.zeros((), dtype), offset_m=z2, load_share=jnp.full((N_LEGS,), 0.5, dtype),
+        attitude_rad=jnp.zeros((2,), dtype),
     )
 
 
@@ -481,6 +517,13 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         fdiff = jnp.clip(fdiff + dt_s * rate, -fc.limit_m, fc.limit_m)
         ankle_offset = ankle_offset + jnp.stack([0.5 * fdiff, -0.5 * fdiff])
 
+    # ---- trunk attitude ---------------------------------------------------------------------
+    attitude = state.attitude_rad
+    if cfg.attitude_on:
+        ac = cfg.attitude
+        rate = ac.gain_per_s * trunk_tilt - attitude / ac.leak_s
+        attitude = jnp.clip(attitude + dt_s * rate, -ac.limit_rad, ac.limit_rad)
+
     w = w_imu[:, None]
     corr = Correction(
         wrench_des=wrench_des,
@@ -488,7 +531,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         ground_offset_m=base,
         foot_tilt_rad=tilt_ref,
         pelvis_offset_m=jnp.stack([jnp.zeros((), dtype), jnp.zeros((), dtype), pelvis_z]),
-        ik_tilt_rad=w * trunk_tilt[None, :],
+        ik_tilt_rad=w * trunk_tilt[None, :] - (1.0 - w) * attitude[None, :],
         zmp_shift_m=zmp_shift,
     )
     new_state = StabilizerState(
@@ -497,6 +540,6 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         pelvis_vz_m_s=pelvis_vz, pelvis_target_m=pelvis_target, swing_imu_weight=w_imu,
         com_error_m=com_err, com_rate_m_s=com_rate, foot_error_m=foot_err, force_difference_m=fdiff,
         offset_m=offset_now,
-        load_share=share,
+        load_share=share, attitude_rad=attitude,
     )
     return corr, new_state

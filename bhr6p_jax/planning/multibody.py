@@ -9,15 +9,20 @@ point", section IV) correct the CoM by running the same preview servo a second
 time on that difference; :func:`bhr6p_jax.planning.plan.make_plan` does so
 ``GaitConfig.multibody_passes`` times.
 
-The ZMP here is that of the robot's bodies as point masses (each at its own CoM,
-from the MJX kinematics of the robot model in the planned pose, the soles on the
-flat ground z = 0 of the plan)::
+The ZMP here is that of the robot's rigid bodies (each body's mass at its CoM and
+its rotational inertia, from the MJX kinematics of the robot model in the planned
+pose, the soles on the flat ground z = 0 of the plan)::
 
-    p = sum_i m_i ((z_i'' + g) r_i - z_i r_i'') / sum_i m_i (z_i'' + g),
+    p_x = (sum_i m_i ((z_i'' + g) x_i - z_i x_i'') - L'_y) / sum_i m_i (z_i'' + g),
+    p_y = (sum_i m_i ((z_i'' + g) y_i - z_i y_i'') + L'_x) / sum_i m_i (z_i'' + g),
 
-with the accelerations from second differences over the plan's samples.  The
-bodies' rotational inertia is left out: the rates of the planned pose are small
-next to the swing foot's translation.
+where L = sum_i I_i w_i is the bodies' spin angular momentum about their own CoMs
+(I_i in world axes, w_i from the rate of their orientation), with the
+accelerations and L' from central differences over the plan's samples.  The spin
+term is not small: the swinging thigh and shank rotate while their CoMs
+translate, and without it the swing's share of the ZMP comes out about twice too
+large along x (the rollout's measured ZMP shows it), so that a second stage on
+point masses over-corrects.
 """
 from __future__ import annotations
 
@@ -42,7 +47,8 @@ def _robot():
     """The robot model on MJX, its default qpos and its body masses.  Only the host model is
     cached: arrays made inside a traced plan must not outlive that trace."""
     mj_model = _mj_model()
-    return mjx.put_model(mj_model), jnp.asarray(mj_model.qpos0), jnp.asarray(mj_model.body_mass)
+    return (mjx.put_model(mj_model), jnp.asarray(mj_model.qpos0), jnp.asarray(mj_model.body_mass),
+            jnp.asarray(mj_model.body_inertia))
 
 
 def planned_qpos(pelvis_pos_m, ankle_pos_m, qpos0):
@@ -55,15 +61,22 @@ def planned_qpos(pelvis_pos_m, ankle_pos_m, qpos0):
     return qpos.at[jnp.asarray(rc.LEG_QPOS_ADR)].set(legs)
 
 
-def body_com_positions_m(pelvis_pos_m, ankle_pos_m):
-    """(T, n_body, 3) CoM of every body over a plan's pelvis (T, 3) and ankle (T, 2, 3) targets."""
-    model, qpos0, _ = _robot()
+def body_com_frames(pelvis_pos_m, ankle_pos_m):
+    """CoM (T, n_body, 3) and inertia-frame orientation (T, n_body, 3, 3) of every body over a
+    plan's pelvis (T, 3) and ankle (T, 2, 3) targets."""
+    model, qpos0, _, _ = _robot()
 
     def one(pelvis, ankles):
         d = mjx.make_data(model).replace(qpos=planned_qpos(pelvis, ankles, qpos0).astype(jnp.float32))
-        return mjx.kinematics(model, d).xipos
+        d = mjx.kinematics(model, d)
+        return d.xipos, d.ximat
 
     return jax.vmap(one)(pelvis_pos_m, ankle_pos_m)
+
+
+def body_com_positions_m(pelvis_pos_m, ankle_pos_m):
+    """(T, n_body, 3) CoM of every body over a plan's pelvis (T, 3) and ankle (T, 2, 3) targets."""
+    return body_com_frames(pelvis_pos_m, ankle_pos_m)[0]
 
 
 def _second_difference(x, dt_s):
@@ -72,12 +85,30 @@ def _second_difference(x, dt_s):
     return jnp.concatenate([acc[:1], acc, acc[-1:]], axis=0)
 
 
+def _first_difference(x, dt_s):
+    """x' by central differences along axis 0, the ends one-sided."""
+    return jnp.gradient(x, dt_s, axis=0)
+
+
+def spin_angular_momentum(rot, inertia_principal):
+    """(T, 3) sum over bodies of I_i w_i (world axes) from their inertia frames rot (T, B, 3, 3),
+    sampled at dt = 1 (scale by 1 / dt), and principal inertias (B, 3)."""
+    rot_rate = jnp.gradient(rot, axis=0)
+    skew = jnp.einsum("tbij,tbkj->tbik", rot_rate, rot)  # R' R^T = [w]x
+    omega = 0.5 * jnp.stack([skew[..., 2, 1] - skew[..., 1, 2], skew[..., 0, 2] - skew[..., 2, 0],
+                             skew[..., 1, 0] - skew[..., 0, 1]], axis=-1)
+    body_axes = jnp.einsum("tbji,tbj->tbi", rot, omega)  # w in each body's principal axes
+    return jnp.sum(jnp.einsum("tbij,tbj->tbi", rot, inertia_principal[None] * body_axes), axis=1)
+
+
 def multibody_zmp_m(pelvis_pos_m, ankle_pos_m, dt_s):
-    """(T, 2) ZMP on the ground z = 0 of the bodies as point masses (module docstring)."""
-    _, _, mass = _robot()
-    r = body_com_positions_m(pelvis_pos_m, ankle_pos_m)  # (T, B, 3)
+    """(T, 2) ZMP on the ground z = 0 of the robot's rigid bodies (module docstring)."""
+    _, _, mass, inertia = _robot()
+    r, rot = body_com_frames(pelvis_pos_m, ankle_pos_m)  # (T, B, 3), (T, B, 3, 3)
     acc = _second_difference(r, dt_s)
     m = mass.astype(r.dtype)[None, :]
     lift = m * (acc[..., 2] + GRAVITY_M_S2)  # (T, B)
     num = jnp.sum(lift[..., None] * r[..., :2] - (m * r[..., 2])[..., None] * acc[..., :2], axis=1)
+    spin_rate = _first_difference(spin_angular_momentum(rot, inertia.astype(r.dtype)) / dt_s, dt_s)
+    num = num + jnp.stack([-spin_rate[:, 1], spin_rate[:, 0]], axis=-1)
     return num / jnp.sum(lift, axis=1)[:, None]
