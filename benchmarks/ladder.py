@@ -13,7 +13,8 @@ Rung names: ``flat`` (4.09 km/h), ``speeds`` (flat ground at 0.5 ... 4.5 km/h), 
 name or file that ``bhr6p rollout --terrain`` takes (``waves_3mm``, ``slope_up_2_5deg``,
 ``slope_up_5deg``, ``slope_down_5deg``, ``slope``, ``step_up``, ``step_down``, ``fig10``,
 ``mixed``).  ``--engine KEY=VALUE`` sets an ``engine`` key (dotted, e.g.
-``stabilizer.dcm.on=false``) for every rung: the ablations.
+``stabilizer.dcm.on=false``) for every rung: the ablations; ``--gait KEY=VALUE`` a ``gait`` key
+(``foot_lift_m=0.06``): a working point (a rung's speed still sets ``speed_kmh``).
 """
 from __future__ import annotations
 
@@ -65,10 +66,11 @@ def nested(dotted: dict) -> dict:
     return out
 
 
-def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, engine: dict) -> dict:
+def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, engine: dict,
+            gait: dict | None = None) -> dict:
     data = {"run": {"terrain": terrain_arg(terrain), "batch": args.batch, "seconds": args.seconds,
                     "seed": args.seed, "controller": controller},
-            "gait": {"speed_kmh": speed_kmh}, "engine": engine}
+            "gait": {**(gait or {}), "speed_kmh": speed_kmh}, "engine": engine}
     cfg = config_lib.build(data)
     t0 = time.perf_counter()
     res = runner.run(cfg, show_progress=False)
@@ -102,25 +104,43 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=50000)
     ap.add_argument("--engine", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--gait", nargs="*", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON list here")
     args = ap.parse_args(argv)
-    engine = nested({k: yaml.safe_load(v) for k, v in (e.split("=", 1) for e in args.engine)})
+    try:
+        engine = nested(pairs(args.engine, "--engine"))
+        gait = pairs(args.gait, "--gait")
+    except ValueError as err:
+        raise SystemExit(f"error: {err}") from None
     rows = []
     try:
-        run_rungs(args, engine, rows)
+        run_rungs(args, engine, rows, gait)
     except config_lib.ConfigError as err:  # a bad rung name, terrain file or engine key: one line
         raise SystemExit(f"error: {err}") from None
     print(json.dumps(rows))
 
 
-def run_rungs(args, engine: dict, rows: list) -> None:
+def pairs(items, flag: str) -> dict:
+    """``KEY=VALUE`` strings -> {key: YAML value}; a malformed one is a ValueError naming the flag."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"{flag} wants KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def run_rungs(args, engine: dict, rows: list, gait: dict | None = None) -> None:
     for rung in args.rungs:
         cases = [(f"flat@{v}", "flat", v) for v in SPEEDS_KMH] if rung == "speeds" else [(rung, rung, PAPER_SPEED_KMH)]
         for name, terrain, speed in cases:
             for controller in args.controllers:
-                row = measure(name, terrain, speed, controller, args, engine)
+                row = measure(name, terrain, speed, controller, args, engine, gait)
                 if args.engine:
                     row["engine"] = args.engine
+                if args.gait:
+                    row["gait"] = args.gait
                 rows.append(row)
                 print(json.dumps(row), flush=True)
                 if args.out is not None:
