@@ -142,15 +142,19 @@ class DcmConfig:
     velocity_filter_s: time constant of the CoM-error rate's low-pass [s].
     load_filter_s: time constant of the low-pass on the feet's load shares that weight the
       CoM error [s] (a long one lags the load's transfer: ``benchmarks/RESULTS.md``).
-    limit_x_m, limit_y_m: bounds on the ZMP shift [m].
+    limit_x_m, limit_y_m: bounds on the ZMP shift [m].  In single support the plan's ZMP stands
+      near the ankle, and the sole reaches 0.115 m behind it and 0.06 m inward of it: 0.09 m
+      and 0.06 m let the shift use most of the sole without asking for a ZMP off it.  The
+      narrower 0.06 m and 0.04 m saturated in the trunk's large swings on Table II's courses
+      and fell there three times as often (``benchmarks/RESULTS.md``).
     """
 
     on: bool = True
     gain: float = 1.0
     velocity_filter_s: float = 0.03
     load_filter_s: float = 0.004
-    limit_x_m: float = 0.06
-    limit_y_m: float = 0.04
+    limit_x_m: float = 0.09
+    limit_y_m: float = 0.06
 
     def validate(self):
         _check("gain", 0.0 <= self.gain <= 20.0, f"must lie in [0, 20], got {self.gain}")
