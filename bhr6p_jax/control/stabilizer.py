@@ -144,9 +144,9 @@ class DcmConfig:
       CoM error [s] (a long one lags the load's transfer: ``benchmarks/RESULTS.md``).
     limit_x_m, limit_y_m: bounds on the ZMP shift [m].  In single support the plan's ZMP stands
       near the ankle, and the sole reaches 0.115 m behind it and 0.06 m inward of it: 0.09 m
-      and 0.06 m let the shift use most of the sole without asking for a ZMP off it.  The
-      narrower 0.06 m and 0.04 m saturated in the trunk's large swings on Table II's courses
-      and fell there three times as often (``benchmarks/RESULTS.md``).
+      and 0.06 m let the shift use most of the sole without asking for a ZMP off it.  Narrower
+      bounds saturated in the trunk's large swings on Table II's courses, where more worlds
+      then fell (``benchmarks/RESULTS.md``).
     """
 
     on: bool = True
@@ -192,7 +192,9 @@ class ForceDifferenceConfig:
 
 @dataclass(frozen=True)
 class AttitudeConfig:
-    """Trunk attitude control (module docstring).
+    """Trunk attitude control (module docstring).  Off by default: holding the trunk upright
+    pushes the swing's reaction into the ground, and the ZMP tracking on flat ground got worse
+    (``benchmarks/RESULTS.md``); it stays for walks where a slow tilt, not the swing, dominates.
 
     gain_per_s: integral gain on the trunk's measured [pitch, roll] [1/s].
     leak_s: time constant of the integral's leak toward zero [s].

@@ -20,8 +20,9 @@ where L = sum_i I_i w_i is the bodies' spin angular momentum about their own CoM
 (I_i in world axes, w_i from the rate of their orientation), with the
 accelerations and L' from central differences over the plan's samples.  The spin
 term is not small: the swinging thigh and shank rotate while their CoMs
-translate, and without it the swing's share of the ZMP comes out about twice too
-large along x (the rollout's measured ZMP shows it), so that a second stage on
+translate, and their spin's momentum cancels part of the translation's.  Without
+it the swing's share of the ZMP along x comes out too large (against C MuJoCo's
+momenta of a traced rollout, ``benchmarks/RESULTS.md``), and a second stage on
 point masses over-corrects.
 """
 from __future__ import annotations
