@@ -34,3 +34,25 @@ def test_hierarchical_walks_the_course_blind(course):
     assert not np.asarray(m["fallen"]).any(), np.asarray(m["fall_time_s"])
     assert not np.asarray(m["diverged"]).any()
     assert np.all(np.asarray(m["distance_m"]) > MIN_DISTANCE_M), np.asarray(m["distance_m"])
+
+
+def _ladder_module():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "ladder.py"
+    spec = importlib.util.spec_from_file_location("ladder_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--gait", "foot_lift_m"], "error: --gait wants KEY=VALUE, got 'foot_lift_m'"),
+    (["--engine", "stabilizer.dcm.gain"], "error: --engine wants KEY=VALUE"),
+    (["--gait", "bogus_key=1"], "error: unknown key 'gait.bogus_key'"),
+])
+def test_the_ladders_bad_arguments_are_one_line_errors(argv, needle):
+    with pytest.raises(SystemExit) as exit_info:
+        _ladder_module().main(argv + ["--rungs", "flat", "--batch", "1", "--seconds", "0.1"])
+    message = str(exit_info.value.code)
+    assert message.startswith(needle) and "\n" not in message
