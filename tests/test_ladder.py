@@ -1,6 +1,6 @@
 """A small version of the blind-walking ladder (``benchmarks/ladder.py``): ``hierarchical`` walks
 gentle waves, 5 deg plates up and down and a 4 cm step up and down at 4.09 km/h without a fall,
-on seeds the controllers were not developed on.
+on seeds the controllers were not developed on; and its bad arguments are one-line errors.
 
 Two worlds per course, 6 s each (the courses start 0.6-1 m ahead: the walk reaches them after
 about 1.5 s and covers 4 m of them).  A course kind is one compiled program: the plates share
