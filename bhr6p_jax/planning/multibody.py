@@ -86,15 +86,10 @@ def _second_difference(x, dt_s):
     return jnp.concatenate([acc[:1], acc, acc[-1:]], axis=0)
 
 
-def _first_difference(x, dt_s):
-    """x' by central differences along axis 0, the ends one-sided."""
-    return jnp.gradient(x, dt_s, axis=0)
-
-
-def spin_angular_momentum(rot, inertia_principal):
-    """(T, 3) sum over bodies of I_i w_i (world axes) from their inertia frames rot (T, B, 3, 3),
-    sampled at dt = 1 (scale by 1 / dt), and principal inertias (B, 3)."""
-    rot_rate = jnp.gradient(rot, axis=0)
+def spin_angular_momentum(rot, inertia_principal, dt_s):
+    """(T, 3) sum over bodies of I_i w_i (world axes) from their inertia frames rot (T, B, 3, 3)
+    sampled every dt_s and their principal inertias (B, 3); rates by central differences."""
+    rot_rate = jnp.gradient(rot, dt_s, axis=0)
     skew = jnp.einsum("tbij,tbkj->tbik", rot_rate, rot)  # R' R^T = [w]x
     omega = 0.5 * jnp.stack([skew[..., 2, 1] - skew[..., 1, 2], skew[..., 0, 2] - skew[..., 2, 0],
                              skew[..., 1, 0] - skew[..., 0, 1]], axis=-1)
@@ -110,6 +105,6 @@ def multibody_zmp_m(pelvis_pos_m, ankle_pos_m, dt_s):
     m = mass.astype(r.dtype)[None, :]
     lift = m * (acc[..., 2] + GRAVITY_M_S2)  # (T, B)
     num = jnp.sum(lift[..., None] * r[..., :2] - (m * r[..., 2])[..., None] * acc[..., :2], axis=1)
-    spin_rate = _first_difference(spin_angular_momentum(rot, inertia.astype(r.dtype)) / dt_s, dt_s)
+    spin_rate = jnp.gradient(spin_angular_momentum(rot, inertia.astype(r.dtype), dt_s), dt_s, axis=0)
     num = num + jnp.stack([-spin_rate[:, 1], spin_rate[:, 0]], axis=-1)
     return num / jnp.sum(lift, axis=1)[:, None]
