@@ -202,11 +202,41 @@ def test_trunk_attitude_control_turns_the_standing_legs_trunk_against_its_tilt()
     assert not np.any(np.asarray(state.attitude_rad)) and not np.any(np.asarray(corr.ik_tilt_rad))
 
 
+def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
+    """A step of ankle torque: the hierarchy reads it through the first-order low-pass of
+    ``torque_filter_s`` (its exact discretization over the control period), the vertical force
+    unfiltered; within a landing's latch window it reads them as measured (by default); with
+    the filter at 0 the torques pass as measured."""
+    tau_s = 0.012
+    cfg = st.StabilizerConfig(torque_filter_s=tau_s, torque_filter_after_latch=False)
+    plan_t = _plan_at(10)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
+    torque = jnp.array([[8.0, -3.0], [-5.0, 2.0]], jnp.float32)
+    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(torque))
+    step = jax.jit(lambda s: st.stabilizer_step(cfg, s, obs, plan_t, DT_S))
+    state = st.stabilizer_init()
+    for k in range(1, 6):
+        corr, state = step(state)
+        expected = np.asarray(torque) * (1.0 - math.exp(-k * DT_S / tau_s))
+        np.testing.assert_allclose(np.asarray(corr.wrench[:, 1:]), expected, rtol=1e-5)
+        np.testing.assert_array_equal(np.asarray(corr.wrench[:, 0]), np.asarray(obs.wrench[:, 0]))
+    corr, _ = st.stabilizer_step(dataclasses_replace(cfg, torque_filter_s=0.0), st.stabilizer_init(), obs, plan_t, DT_S)
+    np.testing.assert_array_equal(np.asarray(corr.wrench), np.asarray(obs.wrench))
+    # A touchdown: both feet just landed, so the latch window reads the torques unfiltered,
+    # while the filter's state still follows them.
+    landing = st.stabilizer_init()._replace(contact=jnp.zeros(2), contact_s=jnp.zeros(2))
+    corr, state = st.stabilizer_step(st.StabilizerConfig(torque_filter_s=tau_s), landing, obs, plan_t, DT_S)
+    np.testing.assert_array_equal(np.asarray(corr.wrench), np.asarray(obs.wrench))
+    np.testing.assert_allclose(np.asarray(state.torque_nm), np.asarray(torque) * (1.0 - math.exp(-DT_S / tau_s)),
+                               rtol=1e-5)
+
+
 def test_off_changes_nothing():
     plan_t = _plan_at(10)
     obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
     corr, state = st.stabilizer_step(st.OFF, st.stabilizer_init(), obs, plan_t, DT_S)
     np.testing.assert_array_equal(np.asarray(corr.wrench_des), np.asarray(obs.wrench_des))
+    np.testing.assert_array_equal(np.asarray(corr.wrench), np.asarray(obs.wrench))
     for leaf in (corr.ankle_offset_m, corr.foot_tilt_rad, corr.pelvis_offset_m, corr.ik_tilt_rad):
         assert not np.any(np.asarray(leaf))
 
@@ -215,11 +245,13 @@ def test_off_changes_nothing():
     ("dcm.gain", -1.0, "engine.stabilizer.dcm: gain: must lie in [0, 20]"),
     ("terrain.release_force_n", 500.0, "engine.stabilizer.terrain: release_force_n"),
     ("force_difference.relax_s", 0.0, "engine.stabilizer.force_difference: relax_s"),
+    ("torque_filter_s", 0.5, "engine.stabilizer: torque_filter_s: must lie in [0, 0.1] s"),
 ])
 def test_bad_settings_are_one_line_errors(key, value, needle):
-    section, name = key.split(".")
+    *section, name = key.split(".")
+    block = {section[0]: {name: value}} if section else {name: value}
     with pytest.raises(config_lib.ConfigError) as err:
-        config_lib.build({"engine": {"stabilizer": {section: {name: value}}}})
+        config_lib.build({"engine": {"stabilizer": block}})
     assert needle in str(err.value) and "\n" not in str(err.value)
 
 

@@ -56,6 +56,16 @@ double support, ``dz_dot = ((F_L - F_R) - (F_L^d - F_R^d)) / damping - dz / rela
 applied as ``+dz/2`` to the left ankle's height and ``-dz/2`` to the right's:
 the leg that carries more than its share is shortened.
 
+**Torque low-pass** (``torque_filter_s``, ``torque_filter_after_latch``).  The
+hierarchy reads the ankle torques through a first-order low-pass once a stance's
+latch window has passed; the vertical force, and the torques of a landing, it reads
+as measured.  Compliance's fast pole lies above the half of the 250 Hz control rate,
+so a standing foot whose centre of pressure the swing's reaction pushes to its heel
+rocked on that edge in a limit cycle at half the control rate, with force spikes
+that set the walk's impact peaks; filtering through the landings as well slowed the
+admittance where it absorbs the impact and raised the step-up peaks
+(``benchmarks/RESULTS.md``).
+
 The stabilizer runs before the hierarchy each control period:
 ``stabilizer_step(cfg, state, obs, plan_t, dt_s) -> (Correction, state)``; the
 engine gives the hierarchy the corrected F^d and ground offsets and applies
@@ -219,6 +229,9 @@ class StabilizerConfig:
 
     ``on = False`` turns every loop off (the paper's hierarchy alone); each block
     has its own ``on``.  ``com_height_m`` is the pendulum height of the DCM.
+    ``torque_filter_s``: time constant of the low-pass on the ankle torques the hierarchy
+    reads [s] (0: none); ``torque_filter_after_latch``: only once a stance's latch window
+    (``terrain.latch_s``) has passed (module docstring).
     """
 
     on: bool = True
@@ -227,6 +240,8 @@ class StabilizerConfig:
     force_difference: ForceDifferenceConfig = field(default_factory=ForceDifferenceConfig)
     attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
     com_height_m: float = 0.7
+    torque_filter_s: float = 0.012
+    torque_filter_after_latch: bool = True
 
     def validate(self) -> "StabilizerConfig":
         for name in ("terrain", "dcm", "force_difference", "attitude"):
@@ -236,6 +251,8 @@ class StabilizerConfig:
                 raise ValueError(f"{name}.{err}") from None
         _check("com_height_m", 0.2 <= self.com_height_m <= 2.0,
                f"must lie in [0.2, 2] m, got {self.com_height_m}")
+        _check("torque_filter_s", 0.0 <= self.torque_filter_s <= 0.1,
+               f"must lie in [0, 0.1] s, got {self.torque_filter_s}")
         return self
 
     @property
@@ -277,6 +294,7 @@ class StabilizerState(NamedTuple):
     offset_m: jnp.ndarray  # (2,) each ankle's ground offset last period
     load_share: jnp.ndarray  # (2,) low-passed share of the vertical load on each foot
     attitude_rad: jnp.ndarray  # (2,) the trunk attitude correction c, [pitch, roll]
+    torque_nm: jnp.ndarray  # (2, 2) the low-passed ankle torques [tau_y, tau_x] the hierarchy reads
 
 
 def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
@@ -289,7 +307,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
         foot_error_m=z22,
         force_difference_m=jnp.zeros((), dtype), offset_m=z2, load_share=jnp.full((N_LEGS,), 0.5, dtype),
-        attitude_rad=jnp.zeros((2,), dtype),
+        attitude_rad=jnp.zeros((2,), dtype), torque_nm=z22,
     )
 
 
@@ -303,6 +321,7 @@ class Correction(NamedTuple):
     pelvis_offset_m (3,): added to the planned pelvis position.
     ik_tilt_rad (2, 2): trunk [pitch, roll] that each leg's inverse kinematics takes.
     zmp_shift_m (2,): the DCM's move of the desired ZMP.
+    wrench (2, 3): the measured generalized wrench as the hierarchy reads it (torques low-passed).
     """
 
     wrench_des: jnp.ndarray
@@ -312,12 +331,13 @@ class Correction(NamedTuple):
     pelvis_offset_m: jnp.ndarray
     ik_tilt_rad: jnp.ndarray
     zmp_shift_m: jnp.ndarray
+    wrench: jnp.ndarray
 
 
 def no_correction(obs: Obs) -> Correction:
     dtype = obs.wrench.dtype
     z2, z22 = jnp.zeros((N_LEGS,), dtype), jnp.zeros((N_LEGS, 2), dtype)
-    return Correction(obs.wrench_des, z2, z2, z22, jnp.zeros((3,), dtype), z22, jnp.zeros((2,), dtype))
+    return Correction(obs.wrench_des, z2, z2, z22, jnp.zeros((3,), dtype), z22, jnp.zeros((2,), dtype), obs.wrench)
 
 
 def levelled_kinematics(body_quat, joint_pos_rad):
@@ -530,6 +550,17 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         rate = ac.gain_per_s * trunk_tilt - attitude / ac.leak_s
         attitude = jnp.clip(attitude + dt_s * rate, -ac.limit_rad, ac.limit_rad)
 
+    # ---- the ankle torques the hierarchy reads ---------------------------------------------
+    raw = obs.wrench[:, 1:].astype(dtype)
+    torque = raw
+    read = raw
+    if cfg.torque_filter_s > 0.0:
+        torque = state.torque_nm + (1.0 - math.exp(-dt_s / cfg.torque_filter_s)) * (raw - state.torque_nm)
+        read = torque
+        if cfg.torque_filter_after_latch:
+            read = jnp.where((contact_s > tcfg.latch_s)[:, None], torque, raw)
+    wrench_read = jnp.concatenate([obs.wrench[:, :1], read.astype(obs.wrench.dtype)], axis=-1)
+
     w = w_imu[:, None]
     corr = Correction(
         wrench_des=wrench_des,
@@ -539,6 +570,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         pelvis_offset_m=jnp.stack([jnp.zeros((), dtype), jnp.zeros((), dtype), pelvis_z]),
         ik_tilt_rad=w * trunk_tilt[None, :] - (1.0 - w) * attitude[None, :],
         zmp_shift_m=zmp_shift,
+        wrench=wrench_read,
     )
     new_state = StabilizerState(
         contact=contact, contact_s=contact_s, ground_z_m=ground_z, ground_tilt_rad=ground_tilt,
@@ -546,6 +578,6 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         pelvis_vz_m_s=pelvis_vz, pelvis_target_m=pelvis_target, swing_imu_weight=w_imu,
         com_error_m=com_err, com_rate_m_s=com_rate, foot_error_m=foot_err, force_difference_m=fdiff,
         offset_m=offset_now,
-        load_share=share, attitude_rad=attitude,
+        load_share=share, attitude_rad=attitude, torque_nm=torque,
     )
     return corr, new_state

@@ -264,7 +264,7 @@ def make_rollout(
             stab = cfg.stabilizer.on
             if stab:
                 corr, sstate = stabilizer_lib.stabilizer_step(cfg.stabilizer, sstate, obs, plan_t, dt)
-                obs_c = obs._replace(wrench_des=corr.wrench_des, ground_offset_m=corr.ground_offset_m)
+                obs_c = obs._replace(wrench=corr.wrench, wrench_des=corr.wrench_des, ground_offset_m=corr.ground_offset_m)
             else:
                 obs_c = obs
             info = {}
