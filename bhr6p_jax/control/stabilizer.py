@@ -59,17 +59,17 @@ the leg that carries more than its share is shortened.
 **Torque low-pass** (``torque_filter_s``, ``torque_filter_after_latch``).  The
 hierarchy reads the ankle torques through a first-order low-pass once a stance's
 latch window has passed; the vertical force, and the torques of a landing, it reads
-as measured.  Compliance's fast pole lies above the half of the 250 Hz control rate,
-so a standing foot whose centre of pressure the swing's reaction pushes to its heel
-rocked on that edge in a limit cycle at half the control rate, with force spikes
-that set the walk's impact peaks; filtering through the landings as well slowed the
-admittance where it absorbs the impact and raised the step-up peaks
-(``benchmarks/RESULTS.md``).
+as measured.  Compliance's fast pole lies above half the control rate (at the
+default 4 ms period), so a standing foot whose centre of pressure the swing's
+reaction pushes to its heel rocked on that edge in a limit cycle at half the
+control rate, with force spikes that set the walk's impact peaks; filtering
+through the landings as well slowed the admittance where it absorbs the impact and
+raised the step-up peaks (``benchmarks/RESULTS.md``).
 
 The stabilizer runs before the hierarchy each control period:
 ``stabilizer_step(cfg, state, obs, plan_t, dt_s) -> (Correction, state)``; the
-engine gives the hierarchy the corrected F^d and ground offsets and applies
-the rest to the inverse kinematics.  Its state is a pytree carried per world.
+engine gives the hierarchy the corrected F^d, the wrench as it reads it and the
+ground offsets and applies the rest to the inverse kinematics.  Its state is a pytree carried per world.
 """
 from __future__ import annotations
 
