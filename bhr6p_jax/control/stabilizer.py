@@ -69,7 +69,8 @@ raised the step-up peaks (``benchmarks/RESULTS.md``).
 The stabilizer runs before the hierarchy each control period:
 ``stabilizer_step(cfg, state, obs, plan_t, dt_s) -> (Correction, state)``; the
 engine gives the hierarchy the corrected F^d, the wrench as it reads it and the
-ground offsets and applies the rest to the inverse kinematics.  Its state is a pytree carried per world.
+ground offsets and applies the rest to the inverse kinematics.  Its state is a
+pytree carried per world.
 """
 from __future__ import annotations
 
