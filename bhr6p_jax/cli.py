@@ -18,6 +18,12 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _add_randomize(p):
+    p.add_argument("--randomize", metavar="NAME|FILE",
+                   help="randomized robots, sensors and pushes: a preset of configs/randomize (realistic, push, "
+                   "none) or a .yaml file; overrides the file's randomize")
+
+
 def _add_rollout(sub):
     p = sub.add_parser("rollout", help="simulate a batch of worlds and summarize their metrics")
     p.add_argument("--config", type=Path, help="YAML config (sections run, gait, engine, controller)")
@@ -29,6 +35,7 @@ def _add_rollout(sub):
     p.add_argument("--controller",
                    help="hierarchical (default) | paper (the hierarchy without the stabilizer and heading hold) "
                    "| spring_damper | position")
+    _add_randomize(p)
     p.add_argument("--trace-every", type=int, default=None, help="control steps per trace sample (with --out)")
     p.add_argument("--out", type=Path, help="folder for metrics.json, summary.json, traces.npz, config.yaml")
     p.add_argument("--overwrite", action="store_true", help="replace an OUT that holds a rollout")
@@ -42,6 +49,7 @@ def _add_reproduce(sub):
     p.add_argument("--batch", type=int, default=8, help="worlds per controller and experiment")
     p.add_argument("--seconds", type=float, help="seconds of the table2 walk (default 10)")
     p.add_argument("--config", type=Path, help="YAML config with the parameters to evaluate")
+    _add_randomize(p)
     p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="folder for PNGs and results.json")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true")
@@ -57,6 +65,7 @@ def _add_sweep(sub):
     p.add_argument("file", type=Path, help="sweep YAML (parameters, method, candidates, worlds, ...)")
     p.add_argument("--out", type=Path, help="results folder (overrides the file's out)")
     p.add_argument("--resume", action="store_true", help="skip the candidates already in OUT/results.csv")
+    _add_randomize(p)
     p.add_argument("--overwrite", action="store_true", help="start over in an OUT that holds results")
     p.add_argument("--dry-run", action="store_true", help="print the sweep's shape and exit, without compiling")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -77,6 +86,7 @@ def _add_tune(sub):
     p.add_argument("file", type=Path, help="tuning YAML (parameters, train, heldout, gradient, optimizer, loss, ...)")
     p.add_argument("--out", type=Path, help="results folder (overrides the file's out)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.json")
+    _add_randomize(p)
     p.add_argument("--overwrite", action="store_true", help="start over in an OUT that holds a run")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -133,6 +143,7 @@ def _overrides(args) -> dict:
         ("controller", "run.controller"),
         ("speed_kmh", "gait.speed_kmh"),
         ("trace_every", "engine.trace_every"),
+        ("randomize", "randomize"),
     ):
         value = getattr(args, attr, None)
         if value is not None:
@@ -151,6 +162,8 @@ def _load_config(path: Path | None) -> dict:
     run = data.get("run")
     if isinstance(run, dict) and isinstance(run.get("terrain"), str):
         data["run"] = {**run, "terrain": terrain.resolve(run["terrain"], path.parent)}
+    if isinstance(data.get("randomize"), str):  # a file it names, from the file's folder too
+        data["randomize"] = terrain.resolve(data["randomize"], path.parent)
     return data
 
 
@@ -187,6 +200,8 @@ def _cmd_reproduce(args) -> int:
     overrides = {"run.batch": args.batch}
     if args.seconds is not None:
         overrides["run.seconds"] = args.seconds
+    if args.randomize is not None:
+        overrides["randomize"] = args.randomize
     base = config_lib.build(_load_config(args.config), overrides)
     check_folder(args.out, "--out")
     results = reproduce.run(args.experiment, base, base.run.batch, args.out, show_progress=not args.quiet)
@@ -254,13 +269,13 @@ def _cmd_sweep(args) -> int:
             return 1
         cluster = distributed.Processes()
     if args.dry_run:
-        sweep = tune.load(args.file, out=args.out)
+        sweep = tune.load(args.file, out=args.out, randomize=args.randomize)
         check_folder(sweep.out, "--out" if args.out is not None else "out")
         d = tune.describe(sweep)
         print(json.dumps(d) if args.json else tune.format_description(d))
         return 0
     try:
-        sweep = tune.load(args.file, out=args.out)
+        sweep = tune.load(args.file, out=args.out, randomize=args.randomize)
         if cluster is None or cluster.writer:
             check_folder(sweep.out, "--out" if args.out is not None else "out")
         result = tune.run(sweep, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet,
@@ -309,7 +324,7 @@ def _cmd_tune(args) -> int:
 
     if args.resume and args.overwrite:
         raise config_lib.ConfigError("--resume and --overwrite exclude each other")
-    tune = gradient.load(args.file, out=args.out)
+    tune = gradient.load(args.file, out=args.out, randomize=args.randomize)
     check_folder(tune.out, "--out" if args.out is not None else "out")
     if args.resume and not (Path(tune.out) / gradient.CHECKPOINT).is_file():
         # A resume that silently started over would hide a mistyped folder and cost a whole run.

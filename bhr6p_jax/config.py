@@ -1,7 +1,9 @@
 """Run configuration: plain nested data, validated into frozen dataclasses.
 
-A config file is YAML with the sections ``run``, ``gait``, ``engine`` and
-``controller`` (dotted parameter names, e.g. ``holding.z.k1: 2.0e6``).  Every
+A config file is YAML with the sections ``run``, ``gait``, ``engine``,
+``controller`` (dotted parameter names, e.g. ``holding.z.k1: 2.0e6``) and ``randomize``
+(a preset name such as ``realistic``, a ``.yaml`` file, or the mapping itself:
+:mod:`bhr6p_jax.sim.randomize`).  Every
 section is optional; defaults are the paper's parameters and speed (4.09 km/h).  Any unknown key, a
 wrong type or a value out of range raises :class:`ConfigError` with one line
 that names the key.
@@ -138,11 +140,13 @@ class RunConfig:
     gait: Any = None
     engine: Any = None
     controller: Mapping[str, float] = field(default_factory=dict)
+    randomize: Any = None  # a RandomizeConfig (bhr6p_jax.sim.randomize); None: none
 
 
-SECTIONS = ("run", "gait", "engine", "controller")
-# Engine settings that the program sets, never a file: a saved config leaves them out.
-ENGINE_NOT_IN_FILES = ("control_dt_s", "walk_start_s", "peak_window_s")
+SECTIONS = ("run", "gait", "engine", "controller", "randomize")
+# Engine settings that the program sets, never a file: a saved config leaves them out (the
+# randomization has its own section, which the runner copies into the engine's settings).
+ENGINE_NOT_IN_FILES = ("control_dt_s", "walk_start_s", "peak_window_s", "randomize")
 
 
 def read_text(path: str | Path, what: str = "config file") -> str:
@@ -197,16 +201,27 @@ def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -
     from bhr6p_jax.planning import GaitConfig
     from bhr6p_jax.sim.engine import EngineConfig
 
+    from bhr6p_jax.sim import randomize as randomize_lib
+
     for key in data:
         if key not in SECTIONS:
             raise ConfigError(f"unknown key '{key}' (known: {', '.join(SECTIONS)})")
+    randomize = data.get("randomize")
+    if overrides and "randomize" in overrides:
+        randomize = overrides["randomize"]
+    if randomize is not None and not isinstance(randomize, (str, Mapping, randomize_lib.RandomizeConfig)):
+        raise ConfigError("randomize: expected a preset name, a .yaml file or a mapping, "
+                          f"got {type(randomize).__name__}")
+    randomize = randomize_lib.load(randomize)
     merged = {}
-    for k in SECTIONS:
+    for k in SECTIONS[:-1]:
         section = data.get(k) or {}
         if not isinstance(section, Mapping):
             raise ConfigError(f"{k}: expected a mapping, got {type(section).__name__}")
         merged[k] = dict(section)
     for key, value in (overrides or {}).items():
+        if key == "randomize":
+            continue
         section, _, name = key.partition(".")
         merged[section][name] = value
     run = from_mapping(RunSettings, merged["run"], "run")
@@ -222,7 +237,7 @@ def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -
     if not isinstance(ctrl, Mapping):
         raise ConfigError("controller: expected a mapping of dotted parameter names to values")
     ctrl = check_controller_overrides(ctrl)
-    return RunConfig(run=run, gait=gait, engine=engine, controller=ctrl)
+    return RunConfig(run=run, gait=gait, engine=engine, controller=ctrl, randomize=randomize)
 
 
 def check_controller_overrides(ctrl: Mapping[str, Any]) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.planning import Plan
 from bhr6p_jax.robot import constants as rc
 from bhr6p_jax.robot import kinematics as kin
+from bhr6p_jax.sim import randomize as randomize_lib
 from bhr6p_jax.sim import sharding
 
 
@@ -61,6 +62,9 @@ class EngineConfig:
     # :mod:`bhr6p_jax.control.stabilizer`.  The runner turns it off for every controller but
     # ``hierarchical`` (:func:`for_controller`).
     stabilizer: stabilizer_lib.StabilizerConfig = field(default_factory=stabilizer_lib.StabilizerConfig)
+    # Randomized robot, sensors and pushes (:mod:`bhr6p_jax.sim.randomize`): a run config's own
+    # ``randomize`` section, which the runner puts here; none by default.
+    randomize: randomize_lib.RandomizeConfig = randomize_lib.OFF
 
     def validate(self) -> "EngineConfig":
         for name in ("trace_every", "window_steps"):
@@ -99,6 +103,7 @@ class WorldInit(NamedTuple):
     qpos: jnp.ndarray  # (nq,)
     key: jnp.ndarray  # PRNG key
     terrain: Any = ()  # per-world terrain description, read by ``mocap_fn``
+    robot: Any = ()  # per-world draws of the randomized robot (randomize.sample), read by the engine
 
 
 def substeps_for(mj_model: mujoco.MjModel, control_dt_s: float) -> int:
@@ -156,22 +161,33 @@ def initial_qpos(mj_model: mujoco.MjModel, plan: Plan):
     return qpos.at[jnp.asarray(rc.LEG_QPOS_ADR)].set(q_legs)
 
 
-def _observe(d: mjx.Data, plan_t, weight_n, noise):
-    force = d.sensordata[jnp.asarray(rc.FORCE_SENSOR_IDX)]
-    torque = d.sensordata[jnp.asarray(rc.TORQUE_SENSOR_IDX)]
+def _readings(d: mjx.Data) -> randomize_lib.Readings:
+    """What the robot's sensors and encoders read, as the simulator gives them."""
+    return randomize_lib.Readings(
+        force=d.sensordata[jnp.asarray(rc.FORCE_SENSOR_IDX)],
+        torque=d.sensordata[jnp.asarray(rc.TORQUE_SENSOR_IDX)],
+        quat=d.sensordata[jnp.asarray(rc.BODY_QUAT_IDX)],
+        gyro=d.sensordata[jnp.asarray(rc.BODY_GYRO_IDX)],
+        joint_pos=d.qpos[jnp.asarray(rc.LEG_QPOS_ADR)],
+    )
+
+
+def _observe(d: mjx.Data, plan_t, weight_n, noise, readings: randomize_lib.Readings | None = None):
+    """The controller's observation from ``readings`` (default: the simulator's own) and the
+    (2, 6) ground wrench they give."""
+    r = _readings(d) if readings is None else readings
     foot_rot = d.site_xmat[jnp.asarray(rc.FT_SITE_IDS)].reshape(2, 3, 3)
-    wrench6 = kin.ground_wrench(force, torque, foot_rot) + noise  # (2, 6) [f, tau], foot frame
+    wrench6 = kin.ground_wrench(r.force, r.torque, foot_rot) + noise  # (2, 6) [f, tau], foot frame
     gen = kin.foot_generalized_force(wrench6)
-    quat = d.sensordata[jnp.asarray(rc.BODY_QUAT_IDX)]
     obs = Obs(
         wrench=gen,
         wrench_des=plan_t.wrench_des,
         ankle_height_planned_m=plan_t.ankle_height_m,
         ankle_pos_planned_m=plan_t.ankle_pos_m,
         support_planned=plan_t.support,
-        body_quat=quat,
-        gyro_rad_s=d.sensordata[jnp.asarray(rc.BODY_GYRO_IDX)],
-        joint_pos_rad=d.qpos[jnp.asarray(rc.LEG_QPOS_ADR)],
+        body_quat=r.quat,
+        gyro_rad_s=r.gyro,
+        joint_pos_rad=r.joint_pos,
         weight_n=weight_n,
         time_s=plan_t.time_s,
     )
@@ -236,6 +252,10 @@ def make_rollout(
     weight_n = float(rc.ROBOT_WEIGHT_N)
     dt = cfg.control_dt_s
     unroll = int(cfg.scan_unroll)
+    rz = cfg.randomize
+    sensing = rz.sensors_on or rz.varies("encoder_offset_rad")
+    servo = rz.servo_on
+    push = rz.push_on
 
     def world(m: mjx.Model, plan: Plan, params, init: WorldInit):
         key_j, key_n = jax.random.split(init.key)
@@ -253,14 +273,24 @@ def make_rollout(
         cstate = controller.init(params)
         hstate = heading_lib.heading_init(d.qpos.dtype)
         sstate = stabilizer_lib.stabilizer_init(d.qpos.dtype)
+        robot = init.robot
+        rstate = ()
+        if sensing or servo:
+            rstate = randomize_lib.sensor_init(rz, _readings(d), qpos[jnp.asarray(rc.LEG_QPOS_ADR)])
 
         def control_step(carry, xs):
-            d, cstate, acc, hstate, sstate = carry
+            d, cstate, acc, hstate, sstate, rstate = carry
             plan_t, k = xs
             noise = jnp.zeros((2, 6))
             if cfg.ft_noise_n > 0.0:
                 noise = cfg.ft_noise_n * jax.random.normal(jax.random.fold_in(key_n, k), (2, 6))
+            # ``obs`` is what the controller reads; ``wrench6`` the true ground wrench, which the
+            # metrics judge (they differ where the randomized sensors err).
             obs, wrench6 = _observe(d, plan_t, weight_n, noise)
+            true_wrench, true_quat = obs.wrench, obs.body_quat
+            if sensing:
+                sensed, rstate = randomize_lib.sensor_step(rz, robot, rstate, _readings(d), k, dt)
+                obs, _ = _observe(d, plan_t, weight_n, noise, sensed)
             stab = cfg.stabilizer.on
             if stab:
                 corr, sstate = stabilizer_lib.stabilizer_step(cfg.stabilizer, sstate, obs, plan_t, dt)
@@ -281,7 +311,13 @@ def make_rollout(
                                          yaw_offset, corr.foot_tilt_rad, corr.ik_tilt_rad)
             else:
                 q_ref = joint_references(plan_t.pelvis_pos_m, plan_t.ankle_pos_m, adjustment, yaw_offset)
-            d_in = d.replace(ctrl=_ctrl(d.ctrl, q_ref))
+            q_servo = q_ref
+            if servo:
+                q_servo, rstate = randomize_lib.servo_command(rz, robot, rstate, q_ref)
+            d_in = d.replace(ctrl=_ctrl(d.ctrl, q_servo))
+            if push:
+                f_push = randomize_lib.push_force(robot, plan_t.time_s, dt)
+                d_in = d_in.replace(xfrc_applied=d_in.xfrc_applied.at[rc.PELVIS_BODY_ID, :3].set(f_push))
             if mocap_fn is not None:
                 mpos, mquat = mocap_fn(init.terrain, plan_t.time_s + dt)
                 d_in = d_in.replace(mocap_pos=mpos, mocap_quat=mquat)
@@ -321,12 +357,12 @@ def make_rollout(
                 pelvis_pos_m=pelvis_pos,
                 pelvis_quat=pelvis_quat,
                 ankle_z_m=ankle_z,
-                fz_n=obs.wrench[:, 0],
+                fz_n=true_wrench[:, 0],
                 fz_des_n=obs.wrench_des[:, 0],
                 zmp_m=zmp,
                 zmp_ref_m=zmp_des,
                 weight_n=weight_n,
-                wrench=obs.wrench,
+                wrench=true_wrench,
                 sur=cfg.surrogate,
                 peak_window_s=cfg.peak_window_s,
             )
@@ -340,7 +376,7 @@ def make_rollout(
                     "zmp_m": zmp,
                     "zmp_ref_m": plan_t.zmp_ref_m,
                     "zmp_des_on_feet_m": zmp_des,
-                    "wrench": obs.wrench,
+                    "wrench": true_wrench,
                     "wrench_des": obs.wrench_des,
                     "joint_ref_rad": q_ref,
                     # the measured leg joints: with the pelvis pose, the robot's whole pose (a
@@ -348,6 +384,14 @@ def make_rollout(
                     "joint_pos_rad": d.qpos[rc.LEG_QPOS_ADR],
                     "adjustment": adjustment,
                 }
+                if sensing:  # what the controller read, beside what the sensors would have read
+                    trace["wrench_sensed"] = obs.wrench
+                    trace["body_quat"] = true_quat
+                    trace["body_quat_sensed"] = obs.body_quat
+                if servo:
+                    trace["joint_cmd_rad"] = q_servo  # what the servos act on: delayed, less the encoder offsets
+                if push:
+                    trace["push_force_n"] = f_push
                 if yaw_offset is not None:
                     trace["yaw_offset_rad"] = yaw_offset
                 if stab:
@@ -357,7 +401,7 @@ def make_rollout(
                     trace["zmp_shift_m"] = corr.zmp_shift_m
                     trace["ankle_offset_m"] = corr.ankle_offset_m
                 trace.update(info)
-            return (d_next, cstate_new, acc, hstate, sstate), trace
+            return (d_next, cstate_new, acc, hstate, sstate, rstate), trace
 
         if cfg.checkpoint_steps:
             control_step = jax.checkpoint(control_step)
@@ -377,16 +421,16 @@ def make_rollout(
                 # controller-state leaf keeps its value and takes the derivative that
                 # ``controller.init`` gives it (the gains computed from the parameters; zero
                 # for filter states that start at rest).
-                d_c, cstate_c, acc_c, hstate_c, sstate_c = jax.lax.stop_gradient(carry)
+                d_c, cstate_c, acc_c, hstate_c, sstate_c, rstate_c = jax.lax.stop_gradient(carry)
                 fresh = controller.init(params)
                 cstate_c = jax.tree.map(lambda v, f: v + (f - jax.lax.stop_gradient(f)), cstate_c, fresh)
-                return d_c, cstate_c, acc_c, hstate_c, sstate_c
+                return d_c, cstate_c, acc_c, hstate_c, sstate_c, rstate_c
 
             def window(carry, xs_window):
                 carry, _ = jax.lax.scan(control_step, truncate(carry), xs_window, unroll=unroll)
                 return carry, None
 
-            carry, _ = jax.lax.scan(window, (d, cstate, acc, hstate, sstate), xs)
+            carry, _ = jax.lax.scan(window, (d, cstate, acc, hstate, sstate, rstate), xs)
             if n_used < n_steps:  # the tail, a last shorter window
                 tail = jax.tree.map(lambda a: a[n_used:], (plan, ks))
                 carry, _ = jax.lax.scan(control_step, truncate(carry), tail)
@@ -402,9 +446,10 @@ def make_rollout(
                 carry, traces = jax.lax.scan(control_step, carry, xs_chunk, unroll=unroll)
                 return carry, jax.tree.map(lambda a: a[-1], traces)
 
-            (_, _, acc, _, _), traces = jax.lax.scan(chunk, (d, cstate, acc, hstate, sstate), xs)
+            (_, _, acc, _, _, _), traces = jax.lax.scan(chunk, (d, cstate, acc, hstate, sstate, rstate), xs)
         else:
-            (_, _, acc, _, _), _ = jax.lax.scan(control_step, (d, cstate, acc, hstate, sstate), (plan, ks), unroll=unroll)
+            (_, _, acc, _, _, _), _ = jax.lax.scan(control_step, (d, cstate, acc, hstate, sstate, rstate), (plan, ks),
+                                                   unroll=unroll)
             traces = {}
         return Rollout(metrics_lib.finalize(acc, cfg.walk_start_s, cfg.surrogate), traces)
 

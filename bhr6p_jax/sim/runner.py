@@ -77,11 +77,29 @@ def controller_and_params(name: str, overrides: dict[str, Any]):
     return controller, params, info_fn
 
 
-def world_inits(mj_model, plan, batch: int, seed: int, terrain_info=()) -> engine.WorldInit:
+def world_inits(mj_model, plan, batch: int, seed: int, terrain_info=(), robot=()) -> engine.WorldInit:
     qpos0 = engine.initial_qpos(mj_model, plan)
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1), batch)
     info = jax.tree.map(jnp.asarray, terrain_info)
-    return engine.WorldInit(qpos=jnp.broadcast_to(qpos0, (batch,) + qpos0.shape), key=keys, terrain=info)
+    robot = jax.tree.map(jnp.asarray, robot) if robot else ()
+    return engine.WorldInit(qpos=jnp.broadcast_to(qpos0, (batch,) + qpos0.shape), key=keys, terrain=info,
+                            robot=robot)
+
+
+def batched_model_fields(cfg: RunConfig) -> tuple[str, ...]:
+    """The model fields that carry a world axis in ``cfg``'s rollout: the terrain's and the
+    randomized robot's."""
+    from bhr6p_jax import terrain
+    from bhr6p_jax.sim import randomize
+
+    return tuple(terrain.batched_fields(terrain_spec(cfg.run.terrain))) + randomize.model_fields(randomize_config(cfg))
+
+
+def randomize_config(cfg: RunConfig):
+    """The run's randomization (none when the config has no ``randomize`` section)."""
+    from bhr6p_jax.sim import randomize
+
+    return cfg.randomize if cfg.randomize is not None else randomize.OFF
 
 
 def terrain_key(seed: int):
@@ -118,6 +136,7 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None, solver_iterati
 
     from bhr6p_jax import terrain
     from bhr6p_jax.planning import make_plan
+    from bhr6p_jax.sim import randomize
 
     spec = terrain_spec(cfg.run.terrain)
     mj_model = terrain_model(spec)
@@ -128,10 +147,13 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None, solver_iterati
     controller, params, info_fn = controller_and_params(cfg.run.controller, cfg.controller)
     ecfg = dataclasses.replace(cfg.engine, control_dt_s=gait.control_dt_s, walk_start_s=walk_start_s(gait))
     ecfg = engine.for_controller(ecfg, cfg.run.controller)
+    rz = randomize_config(cfg)
+    ecfg = dataclasses.replace(ecfg, randomize=rz)
     batch = cfg.run.batch
     m_batched, in_axes, world_info = terrain.sample_worlds(
         spec, mj_model, mjx.put_model(mj_model, device=jax.local_devices()[0]), terrain_key(cfg.run.seed), batch
     )
+    m_batched, in_axes, robot = randomize.sample(rz, mj_model, m_batched, in_axes, cfg.run.seed, batch)
     # One function per static setting, so that rollouts of the same shapes in one process are
     # traced and compiled once (jit caches by function).  Without traces the info function is
     # never called, so the program is the same with or without it.  The function is reused for
@@ -156,7 +178,7 @@ def prepare_sharded(cfg: RunConfig, info: bool = True, mesh=None, solver_iterati
     # NumPy leaves are never weakly typed, so a rollout and a sweep's chunk of the same size
     # are one compiled program.
     params_b = jax.tree.map(lambda x: np.asarray(jnp.broadcast_to(x, (batch,) + jnp.shape(x))), params)
-    inits = world_inits(mj_model, plan, batch, cfg.run.seed, world_info)
+    inits = world_inits(mj_model, plan, batch, cfg.run.seed, world_info, robot)
     return fn, (m_batched, plan, params_b, inits), world_info, sharding.rollout_axes(in_axes)
 
 
@@ -274,6 +296,7 @@ def summarize(result: Result) -> dict:
         "seconds": result.config.run.seconds,
         "controller": result.config.run.controller,
         "terrain": result.config.run.terrain,
+        "randomize": randomize_config(result.config).name,
         "commanded_speed_kmh": result.config.gait.speed_kmh,
         "compile_s": result.compile_s,
         "run_s": result.run_s,
@@ -300,7 +323,8 @@ def format_summary(s: dict) -> str:
 
     ip = s["impact_peak_n"]
     rows = [
-        ("controller / terrain", f"{s['controller']} / {s['terrain']}"),
+        ("controller / terrain", f"{s['controller']} / {s['terrain']}"
+         + (f" / randomize {s['randomize']}" if s.get("randomize", "none") != "none" else "")),
         ("worlds x seconds", f"{s['worlds']} x {s['seconds']:g} s"),
         ("commanded speed", f"{s['commanded_speed_kmh']:.2f} km/h"),
         ("fall rate", f"{s['fall_rate']:.3f} ({s['falls']} of {s['worlds']})"),
@@ -367,6 +391,11 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
         "engine": {k: v for k, v in dataclasses.asdict(cfg.engine).items() if k not in ENGINE_NOT_IN_FILES},
         "controller": dict(cfg.controller),
     }
+    rz = randomize_config(cfg)
+    if rz.on:
+        from bhr6p_jax.sim import randomize
+
+        resolved["randomize"] = randomize.to_mapping(rz)
     files = {
         "metrics.json": json.dumps(metrics).encode(),
         "summary.json": json.dumps(summary, indent=2).encode(),

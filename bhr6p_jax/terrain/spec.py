@@ -58,13 +58,13 @@ class Range:
         return min(abs(self.lo), abs(self.hi))
 
 
-def _drawn(default, lo, hi, doc):
+def drawn(default, lo, hi, doc):
     """A field drawn per world: ``default`` is a number or a (lo, hi) pair; bounds are inclusive."""
     lo_d, hi_d = default if isinstance(default, tuple) else (default, default)
     return field(default=Range(float(lo_d), float(hi_d)), metadata={"bounds": (lo, hi), "doc": doc})
 
 
-def _static(default, lo=None, hi=None, doc="", **extra):
+def static(default, lo=None, hi=None, doc="", **extra):
     """A static field (the same for every world); bounds are inclusive, None is unbounded."""
     return field(default=default, metadata={"bounds": (lo, hi), "doc": doc, **extra})
 
@@ -84,12 +84,12 @@ class StairsParams:
     A negative ``height_m`` makes steps down (a pit for ``up_down``).
     """
 
-    height_m: Range = _drawn(0.04, -0.25, 0.25, "rise of each step")
-    start_x_m: Range = _drawn(1.0, 0.5, 50.0, "x of the first step edge")
-    length_m: Range = _drawn(1.5, 0.05, 50.0, "length of the top landing (up_down only)")
-    tread_m: Range = _drawn(0.3, 0.05, 5.0, "depth of each intermediate step (steps > 1)")
-    steps: int = _static(1, 1, 10, "number of steps up")
-    profile: str = _static("up_down", doc="up_down or up", choices=("up_down", "up"))
+    height_m: Range = drawn(0.04, -0.25, 0.25, "rise of each step")
+    start_x_m: Range = drawn(1.0, 0.5, 50.0, "x of the first step edge")
+    length_m: Range = drawn(1.5, 0.05, 50.0, "length of the top landing (up_down only)")
+    tread_m: Range = drawn(0.3, 0.05, 5.0, "depth of each intermediate step (steps > 1)")
+    steps: int = static(1, 1, 10, "number of steps up")
+    profile: str = static("up_down", doc="up_down or up", choices=("up_down", "up"))
 
 
 @dataclass(frozen=True)
@@ -102,10 +102,10 @@ class SlopeParams:
     a roll these creases are skewed from the y axis by atan(tan(beta) / tan(alpha)).
     """
 
-    alpha_deg: Range = _drawn(5.0, -15.0, 15.0, "pitch of the plate (rise along +x)")
-    beta_deg: Range = _drawn(0.0, -15.0, 15.0, "roll of the plate (rise along +y)")
-    start_x_m: Range = _drawn(1.0, 0.5, 50.0, "x where the entry crease crosses y = 0")
-    length_m: Range = _drawn(8.0, 0.2, 50.0, "plate length along x at y = 0; a plateau follows")
+    alpha_deg: Range = drawn(5.0, -15.0, 15.0, "pitch of the plate (rise along +x)")
+    beta_deg: Range = drawn(0.0, -15.0, 15.0, "roll of the plate (rise along +y)")
+    start_x_m: Range = drawn(1.0, 0.5, 50.0, "x where the entry crease crosses y = 0")
+    length_m: Range = drawn(8.0, 0.2, 50.0, "plate length along x at y = 0; a plateau follows")
 
 
 @dataclass(frozen=True)
@@ -116,13 +116,13 @@ class RoughParams:
     heightfield is exactly ``amplitude_m``.
     """
 
-    amplitude_m: Range = _drawn((0.01, 0.02), 0.0, 0.15, "peak |height|")
-    wavelength_m: Range = _drawn((0.4, 0.8), 0.05, 20.0, "wavelength of the plane waves")
-    start_x_m: Range = _drawn(1.0, 0.5, 50.0, "x where the roughness starts to ramp in")
-    resolution_m: float = _static(0.05, 0.005, 1.0, "grid spacing of the heightfield")
-    length_m: float = _static(14.0, 1.0, 200.0, "extent along x, from x = -1 m")
-    width_m: float = _static(2.0, 0.5, 20.0, "extent along y, centred on y = 0")
-    waves: int = _static(8, 1, 64, "number of plane waves summed")
+    amplitude_m: Range = drawn((0.01, 0.02), 0.0, 0.15, "peak |height|")
+    wavelength_m: Range = drawn((0.4, 0.8), 0.05, 20.0, "wavelength of the plane waves")
+    start_x_m: Range = drawn(1.0, 0.5, 50.0, "x where the roughness starts to ramp in")
+    resolution_m: float = static(0.05, 0.005, 1.0, "grid spacing of the heightfield")
+    length_m: float = static(14.0, 1.0, 200.0, "extent along x, from x = -1 m")
+    width_m: float = static(2.0, 0.5, 20.0, "extent along y, centred on y = 0")
+    waves: int = static(8, 1, 64, "number of plane waves summed")
 
 
 @dataclass(frozen=True)
@@ -137,16 +137,16 @@ class MixedParams:
     ``atan(tan(alpha) tan(phi))``, so ``|beta| <= beta_max_deg``.
     """
 
-    segments: int = _static(6, 1, 32, "number of segments")
-    h_min_m: float = _static(0.02, 0.0, 0.25, "smallest stair rise")
-    h_max_m: float = _static(0.04, 0.0, 0.25, "largest stair rise")
-    alpha_min_deg: float = _static(2.5, 0.0, 15.0, "smallest |pitch| of a slope")
-    alpha_max_deg: float = _static(5.0, 0.0, 15.0, "largest |pitch| of a slope")
-    beta_max_deg: float = _static(2.0, 0.0, 15.0, "largest |roll| of a slope")
-    stair_fraction: float = _static(0.5, 0.0, 1.0, "probability that a segment is a stair")
-    start_x_m: Range = _drawn((0.8, 1.2), 0.5, 50.0, "x of the first segment")
-    slope_length_m: Range = _drawn((0.8, 1.5), 0.1, 20.0, "slope plate length along x")
-    flat_length_m: Range = _drawn((1.0, 1.6), 0.1, 20.0, "flat stretch after each segment")
+    segments: int = static(6, 1, 32, "number of segments")
+    h_min_m: float = static(0.02, 0.0, 0.25, "smallest stair rise")
+    h_max_m: float = static(0.04, 0.0, 0.25, "largest stair rise")
+    alpha_min_deg: float = static(2.5, 0.0, 15.0, "smallest |pitch| of a slope")
+    alpha_max_deg: float = static(5.0, 0.0, 15.0, "largest |pitch| of a slope")
+    beta_max_deg: float = static(2.0, 0.0, 15.0, "largest |roll| of a slope")
+    stair_fraction: float = static(0.5, 0.0, 1.0, "probability that a segment is a stair")
+    start_x_m: Range = drawn((0.8, 1.2), 0.5, 50.0, "x of the first segment")
+    slope_length_m: Range = drawn((0.8, 1.5), 0.1, 20.0, "slope plate length along x")
+    flat_length_m: Range = drawn((1.0, 1.6), 0.1, 20.0, "flat stretch after each segment")
 
 
 @dataclass(frozen=True)
@@ -162,15 +162,15 @@ class PlatformParams:
     random half.
     """
 
-    rate_deg_s: Range = _drawn(5.73, 0.0, 90.0, "rotation speed")
-    delay_s: Range = _drawn(1.0, 0.0, 600.0, "time before the rotation starts")
-    segment_s: Range = _drawn(4.0, 0.01, 600.0, "duration of each direction but the last")
-    max_angle_deg: Range = _drawn(30.0, 0.0, 60.0, "tilt clamp")
-    pivot_x_m: Range = _drawn(0.0, -0.3, 0.3, "x of the rotation axis")
-    directions: tuple = _static((1,), doc="sequence of +1, -1, 0", elements=(-1, 0, 1), max_len=16)
-    axis: str = _static("y", doc="y (pitch) or x (roll)", choices=("y", "x"))
-    mirror: str = _static("none", doc="none, alternate or random", choices=("none", "alternate", "random"))
-    half_size_m: float = _static(0.75, 0.3, 5.0, "half edge of the square plate")
+    rate_deg_s: Range = drawn(5.73, 0.0, 90.0, "rotation speed")
+    delay_s: Range = drawn(1.0, 0.0, 600.0, "time before the rotation starts")
+    segment_s: Range = drawn(4.0, 0.01, 600.0, "duration of each direction but the last")
+    max_angle_deg: Range = drawn(30.0, 0.0, 60.0, "tilt clamp")
+    pivot_x_m: Range = drawn(0.0, -0.3, 0.3, "x of the rotation axis")
+    directions: tuple = static((1,), doc="sequence of +1, -1, 0", elements=(-1, 0, 1), max_len=16)
+    axis: str = static("y", doc="y (pitch) or x (roll)", choices=("y", "x"))
+    mirror: str = static("none", doc="none, alternate or random", choices=("none", "alternate", "random"))
+    half_size_m: float = static(0.75, 0.3, 5.0, "half edge of the square plate")
 
 
 KINDS: dict[str, type] = {
@@ -201,19 +201,35 @@ class TerrainSpec:
                 if isinstance(getattr(self.params, f.name), Range)}
 
 
-def _number(value, key):
+def _number(value, key, error=None):
+    error = error or TerrainSpecError
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TerrainSpecError(f"{key}: expected a number, got {value!r}")
+        raise error(f"{key}: expected a number, got {value!r}")
     value = float(value)
     if not math.isfinite(value):
-        raise TerrainSpecError(f"{key}: expected a finite number, got {value!r}")
+        raise error(f"{key}: expected a finite number, got {value!r}")
     return value
 
 
-def _check_bounds(value, bounds, key):
+def _check_bounds(value, bounds, key, error=None):
     lo, hi = bounds
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise TerrainSpecError(f"{key}: {value!r} is out of range [{lo}, {hi}]")
+        raise (error or TerrainSpecError)(f"{key}: {value!r} is out of range [{lo}, {hi}]")
+
+
+def coerce_field(value, f: dataclasses.Field, typ, key, error: type[ConfigError] | None = None):
+    """``value`` from a file as field ``f`` (of type ``typ``, declared with ``drawn`` or ``static``)
+    wants it, or ``error`` (default :class:`TerrainSpecError`) with one line naming ``key``.
+
+    Shared by every section whose fields are declared this way (terrain kinds, randomization).
+    """
+    error = error or TerrainSpecError
+    try:
+        return _coerce(value, f, typ, key)
+    except TerrainSpecError as err:
+        if error is TerrainSpecError:
+            raise
+        raise error(str(err)) from None
 
 
 def _coerce(value, f: dataclasses.Field, typ, key):

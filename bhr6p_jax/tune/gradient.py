@@ -83,7 +83,7 @@ from bhr6p_jax.tune import sweep as sweep_lib
 
 KEYS = (
     "parameters", "terrain", "speed_kmh", "iterations", "train", "heldout", "heldout_every",
-    "gradient", "optimizer", "loss", "objective", "random_search", "cmaes", "out",
+    "gradient", "optimizer", "loss", "objective", "random_search", "cmaes", "out", "randomize",
 )
 MODES = ("forward", "reverse")
 OPTIMIZERS = ("adam", "sgd")
@@ -170,6 +170,7 @@ class Tune:
     out: str
     cmaes: CmaEs = CmaEs()
     controller: str = "hierarchical"
+    randomize: str = "none"  # a preset name or a .yaml file (bhr6p_jax.sim.randomize)
 
     @property
     def columns(self) -> list[str]:
@@ -191,6 +192,8 @@ class Tune:
             "random_search": dataclasses.asdict(self.random_search),
             "cmaes": dataclasses.asdict(self.cmaes),
             "out": self.out,
+            # absent when none: the files of earlier runs still match
+            **({"randomize": self.randomize} if self.randomize != "none" else {}),
         }
 
     def run_config(self, worlds: Worlds, seed: int | None = None, engine: Mapping[str, Any] | None = None):
@@ -203,6 +206,7 @@ class Tune:
             "run.terrain": self.terrain,
             "run.controller": self.controller,
             "gait.speed_kmh": self.speed_kmh,
+            "randomize": self.randomize,
         }
         over.update({f"engine.{k}": v for k, v in (engine or {}).items()})
         return config_lib.build({}, over)
@@ -258,7 +262,7 @@ def _worlds(data, key, default_worlds, default_seconds, default_seed) -> Worlds:
 
 
 def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = None,
-          base: str | Path | None = None) -> Tune:
+          base: str | Path | None = None, randomize: str | None = None) -> Tune:
     """Validate a loaded tuning file; one-line :class:`ConfigError` naming the key otherwise.
 
     ``base`` is the file's folder: a terrain file it names is taken from there.
@@ -330,8 +334,12 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
     out_dir = out if out is not None else data.get("out", f"results/tune/{name}")
     if not isinstance(out_dir, (str, Path)):
         raise ConfigError(f"out: expected a folder, got {out_dir!r}")
+    from bhr6p_jax.sim import randomize as randomize_lib
+
+    rz = randomize_lib.setting(randomize, None, "--randomize") if randomize is not None else \
+        randomize_lib.setting(data.get("randomize"), base)
     tune = Tune(tuple(axes), terrain, speed, iterations, train, heldout, every, grad, opt, loss, objective, rs,
-                str(out_dir), es)
+                str(out_dir), es, randomize=rz)
     try:
         tune.run_config(train)
     except ConfigError as err:
@@ -340,11 +348,12 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
     return tune
 
 
-def load(path: str | Path, out: str | Path | None = None) -> Tune:
+def load(path: str | Path, out: str | Path | None = None, randomize: str | None = None) -> Tune:
+    """Read and validate a tuning file (``randomize``, as ``--randomize``, overrides its own)."""
     from bhr6p_jax import config as config_lib
 
     p = Path(path)
-    return parse(config_lib.load_yaml(p, "tuning file"), name=p.stem, out=out, base=p.parent)
+    return parse(config_lib.load_yaml(p, "tuning file"), name=p.stem, out=out, base=p.parent, randomize=randomize)
 
 
 # -- the parameter map -----------------------------------------------------------------------
@@ -613,6 +622,7 @@ def tuned_config(tune: Tune, leaves: Mapping[str, np.ndarray]) -> dict:
                 "seconds": tune.heldout.seconds, "seed": tune.heldout.seed},
         "gait": {"speed_kmh": tune.speed_kmh},
         "controller": sweep_lib.controller_section(leaves),
+        **({"randomize": tune.randomize} if tune.randomize != "none" else {}),
     }
 
 
@@ -712,14 +722,14 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         if z.shape != (len(tune.axes),):
             raise ConfigError(f"--resume: {ckpt_path} has {z.shape[0]} parameters, the file {len(tune.axes)}")
 
-    key = ("gradient", tune.axes, tune.terrain, tune.speed_kmh, tune.train.worlds, tune.train.seconds,
+    key = ("gradient", tune.axes, tune.terrain, tune.randomize, tune.speed_kmh, tune.train.worlds, tune.train.seconds,
            tune.gradient)
     if key not in _COMPILED:
         with progress.compiling(f"{tune.gradient.mode}-mode gradient ({tune.train.worlds} worlds x "
                             f"{tune.train.seconds:g} s, {len(tune.axes)} parameters)", show_progress):
             _COMPILED[key] = f.lower(z, weights, *args0).compile()
     compiled = _COMPILED[key]
-    hkey = ("heldout", tune.terrain, tune.speed_kmh, tune.heldout)
+    hkey = ("heldout", tune.terrain, tune.randomize, tune.speed_kmh, tune.heldout)
     if hkey not in _COMPILED:
         _COMPILED[hkey] = _Evaluator(tune, tune.heldout, show_progress, "held-out")
     heldout = _COMPILED[hkey]
@@ -817,6 +827,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
             seconds=tune.train.seconds, seed=tune.train.seed, terrain=tune.terrain,
             speed_kmh=tune.speed_kmh, controller=tune.controller, objective=tune.objective,
             chunk_worlds=tune.heldout.worlds if same else tune.train.worlds, out=str(out / "random_search"),
+            randomize=tune.randomize,
         )
         res = sweep_lib.run(rs, resume=not overwrite, overwrite=overwrite, show_progress=show_progress)
         best_leaves = sweep_lib.candidates(rs)[res.best["candidate"]] if res.best else defaults
@@ -855,15 +866,13 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
 
     import jax
 
-    from bhr6p_jax import terrain
     from bhr6p_jax.sim import runner, sharding
     from bhr6p_jax.tune.cmaes import CMAES
 
     pop = tune.cmaes.population
     per = max(1, tune.train.worlds // pop)
     es = CMAES(initial_z(tune), tune.cmaes.sigma, population=pop, seed=tune.train.seed)
-    spec = runner.terrain_spec(tune.terrain)
-    batched = tuple(terrain.batched_fields(spec))
+    batched = runner.batched_model_fields(tune.run_config(tune.train))
     mesh = sharding.local_mesh()
     n = sharding.padded(pop * per, mesh.size)
     cand_idx = np.repeat(np.arange(pop), per)

@@ -77,7 +77,7 @@ METHODS = ("grid", "random", "sobol", "lhs")
 SCALES = ("log", "linear")
 KEYS = (
     "parameters", "method", "candidates", "worlds", "seconds", "seed", "terrain", "speed_kmh",
-    "controller", "objective", "chunk_worlds", "out",
+    "controller", "objective", "chunk_worlds", "out", "randomize",
 )
 RANGE_KEYS = ("low", "high", "scale", "levels")
 SORTED_PREFIX = "fuzzy."  # leaves whose elements are ordered breakpoints
@@ -168,6 +168,7 @@ class Sweep:
     objective: Objective
     chunk_worlds: int
     out: str
+    randomize: str = "none"  # a preset name or a .yaml file (bhr6p_jax.sim.randomize)
 
     @property
     def columns(self) -> list[str]:
@@ -196,6 +197,8 @@ class Sweep:
             chunk_worlds=self.chunk_worlds,
             out=self.out,
         )
+        if self.randomize != "none":  # absent when none: the files of earlier sweeps still match
+            out["randomize"] = self.randomize
         return out
 
     def run_config(self, batch: int | None = None):
@@ -211,6 +214,7 @@ class Sweep:
                 "run.terrain": self.terrain,
                 "run.controller": self.controller,
                 "gait.speed_kmh": self.speed_kmh,
+                "randomize": self.randomize,
             },
         )
 
@@ -368,7 +372,7 @@ def _list_axis(key, name, leaf, index, default, item, bounds_of) -> Axis:
 
 
 def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None = None,
-          base: str | Path | None = None) -> Sweep:
+          base: str | Path | None = None, randomize: str | None = None) -> Sweep:
     """Validate a loaded sweep file.  ``name`` names the default ``out`` folder; ``out`` overrides it.
     ``base`` is the file's folder: a terrain file it names is taken from there.
 
@@ -424,8 +428,12 @@ def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None =
     out_dir = out if out is not None else data.get("out", f"results/sweep/{name}")
     if not isinstance(out_dir, (str, Path)):
         raise ConfigError(f"out: expected a folder, got {out_dir!r}")
+    from bhr6p_jax.sim import randomize as randomize_lib
+
+    rz = randomize_lib.setting(randomize, None, "--randomize") if randomize is not None else \
+        randomize_lib.setting(data.get("randomize"), base)
     sweep = Sweep(tuple(axes), method, candidates, worlds, seconds, seed, terrain, speed, controller,
-                  objective, chunk, str(out_dir))
+                  objective, chunk, str(out_dir), rz)
     try:
         sweep.run_config()
     except ConfigError as err:  # the gait's own checks, e.g. the speed's range
@@ -451,12 +459,12 @@ def _parse_objective(obj) -> Objective:
     return Objective(**kw)
 
 
-def load(path: str | Path, out: str | Path | None = None) -> Sweep:
-    """Read and validate a sweep file."""
+def load(path: str | Path, out: str | Path | None = None, randomize: str | None = None) -> Sweep:
+    """Read and validate a sweep file (``randomize``, as ``--randomize``, overrides its own)."""
     from bhr6p_jax import config as config_lib
 
     p = Path(path)
-    return parse(config_lib.load_yaml(p, "sweep file"), name=p.stem, out=out, base=p.parent)
+    return parse(config_lib.load_yaml(p, "sweep file"), name=p.stem, out=out, base=p.parent, randomize=randomize)
 
 
 # -- candidates ------------------------------------------------------------------------------
@@ -804,7 +812,8 @@ def program_key(cfg, worlds: int, mesh):
     from bhr6p_jax.sim import runner
 
     spec = runner.terrain_spec(cfg.run.terrain)
-    return (spec, cfg.run.controller, float(cfg.run.seconds), cfg.gait, cfg.engine, worlds, mesh)
+    return (spec, cfg.run.controller, float(cfg.run.seconds), cfg.gait, cfg.engine, runner.randomize_config(cfg),
+            worlds, mesh)
 
 
 def compiled_rollout(cfg, show: bool, label: str):
@@ -870,7 +879,6 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
     import jax
     import yaml
 
-    from bhr6p_jax import terrain
     from bhr6p_jax.sim import runner, sharding
     from bhr6p_jax.tune import distributed
 
@@ -902,9 +910,8 @@ def run(sweep: Sweep, resume: bool = False, overwrite: bool = False, show_progre
     compile_s, simulated = 0.0, 0
     if todo:
         cfg = sweep.run_config()
-        spec = runner.terrain_spec(sweep.terrain)
         fn, base_args, _, axes = runner.prepare_sharded(cfg, info=False, mesh=mesh)
-        batched = tuple(terrain.batched_fields(spec))
+        batched = runner.batched_model_fields(cfg)
 
         def chunk_args(c):
             return sharding.place(_chunk_args(base_args, batched, cands, *layout[c][:2]), axes, mesh)
