@@ -13,7 +13,8 @@ Rung names: ``flat`` (4.09 km/h), ``speeds`` (flat ground at 0.5 ... 4.5 km/h), 
 name or file that ``bhr6p rollout --terrain`` takes (``waves_3mm``, ``slope_up_2_5deg``,
 ``slope_up_5deg``, ``slope_down_5deg``, ``slope``, ``step_up``, ``step_down``, ``fig10``,
 ``mixed``).  ``--engine KEY=VALUE`` sets an ``engine`` key (dotted, e.g.
-``stabilizer.dcm.on=false``) for every rung: the ablations; ``--gait KEY=VALUE`` a ``gait`` key
+``stabilizer.dcm.on=false``) for every rung: the ablations; ``--randomize realistic`` walks the
+randomized robot of ``configs/randomize/realistic.yaml``; ``--gait KEY=VALUE`` a ``gait`` key
 (``foot_lift_m=0.06``): a working point (a rung's speed still sets ``speed_kmh``).
 """
 from __future__ import annotations
@@ -70,7 +71,7 @@ def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, en
             gait: dict | None = None) -> dict:
     data = {"run": {"terrain": terrain_arg(terrain), "batch": args.batch, "seconds": args.seconds,
                     "seed": args.seed, "controller": controller},
-            "gait": {**(gait or {}), "speed_kmh": speed_kmh}, "engine": engine}
+            "gait": {**(gait or {}), "speed_kmh": speed_kmh}, "engine": engine, "randomize": args.randomize}
     cfg = config_lib.build(data)
     t0 = time.perf_counter()
     res = runner.run(cfg, show_progress=False)
@@ -83,7 +84,7 @@ def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, en
     lo, hi = wilson(bad, args.batch)
     return {
         "rung": rung, "terrain": terrain, "speed_kmh": speed_kmh, "controller": controller,
-        "worlds": args.batch, "seconds": args.seconds, "seed": args.seed,
+        "worlds": args.batch, "seconds": args.seconds, "seed": args.seed, "randomize": args.randomize,
         "falls": bad, "fall_rate": bad / args.batch, "fall_rate_ci95": [round(lo, 4), round(hi, 4)],
         "diverged": int(diverged.sum()),
         "impact_median_n": round(float(np.median(peak)), 1), "impact_p95_n": round(float(np.percentile(peak, 95)), 1),
@@ -105,6 +106,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=50000)
     ap.add_argument("--engine", nargs="*", default=[], metavar="KEY=VALUE")
     ap.add_argument("--gait", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--randomize", default="none", metavar="NAME|FILE",
+                    help="randomized robots, sensors and pushes (a preset of configs/randomize or a file)")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON list here")
     args = ap.parse_args(argv)
     try:

@@ -7,6 +7,10 @@ their ratio.  Prints one line per batch and a JSON summary at the end.
 
     python benchmarks/rollout_throughput.py --batches 64 256 --seconds 2
 
+``--randomize NAME ...`` measures the closed loop under each randomization too (a preset of
+``configs/randomize`` or a file; ``none`` is the ideal robot), with its throughput relative to
+``none``'s at the same batch.
+
 ``--devices N`` splits each batch over the first N local devices (``bhr6p_jax.sim.sharding``;
 the batch must be a multiple of N), as ``bhr6p rollout`` and ``bhr6p sweep`` do with all of them.
 """
@@ -63,6 +67,8 @@ def main():
     ap.add_argument("--terrains", nargs="+", default=["flat"], help="terrain names or files")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--no-bare", action="store_true", help="skip the bare mjx.step reference")
+    ap.add_argument("--randomize", nargs="+", default=["none"], metavar="NAME|FILE",
+                    help="randomizations to measure the closed loop under (none: the ideal robot)")
     ap.add_argument("--devices", type=int, default=0,
                     help="split the closed loop's worlds over this many local devices (0: plain jit on one)")
     args = ap.parse_args()
@@ -74,7 +80,9 @@ def main():
     print(f"device: {device.platform} {device.device_kind} (closed loop on {max(args.devices, 1)}); "
           f"jax {jax.__version__}; {platform.machine()}")
     rows = []
-    for terrain_name, batch in [(t, b) for t in args.terrains for b in args.batches]:
+    presets = list(dict.fromkeys(["none", *args.randomize]))
+    ideal: dict = {}
+    for terrain_name, batch, preset in [(t, b, r) for t in args.terrains for b in args.batches for r in presets]:
         cfg = config_lib.build(
             {},
             {
@@ -83,6 +91,7 @@ def main():
                 "run.seconds": args.seconds,
                 "run.controller": args.controller,
                 "gait.speed_kmh": args.speed_kmh,
+                "randomize": preset,
             },
         )
         fn, fargs, _, axes = runner.prepare_sharded(cfg, mesh=mesh)
@@ -94,8 +103,13 @@ def main():
         n_phys = n_control * engine.substeps_for(mj_model, cfg.gait.control_dt_s)
         c_s, run_s = timed(fn, fargs, args.repeats)
         loop_sps = batch * n_phys / run_s
-        row = {"terrain": terrain_name, "batch": batch, "physics_steps": n_phys, "closed_loop_compile_s": c_s, "closed_loop_steps_per_s": loop_sps}
-        if not args.no_bare:
+        row = {"terrain": terrain_name, "batch": batch, "randomize": preset, "physics_steps": n_phys,
+               "closed_loop_compile_s": c_s, "closed_loop_steps_per_s": loop_sps}
+        if preset == "none":
+            ideal[(terrain_name, batch)] = loop_sps
+        else:
+            row["relative_to_none"] = loop_sps / ideal[(terrain_name, batch)]
+        if not args.no_bare and preset == "none":
             qpos = fargs[3].qpos
             from mujoco import mjx
 
@@ -107,7 +121,10 @@ def main():
             row.update(bare_compile_s=bc_s, bare_steps_per_s=batch * n_phys / brun_s)
             row["ratio"] = loop_sps / row["bare_steps_per_s"]
         rows.append(row)
-        line = f"{terrain_name:8s} batch {batch:6d}: closed loop {loop_sps:12,.0f} steps/s (compile {c_s:5.1f} s)"
+        line = (f"{terrain_name:8s} batch {batch:6d} randomize {preset:10s}: closed loop {loop_sps:12,.0f} steps/s "
+                f"(compile {c_s:5.1f} s)")
+        if "relative_to_none" in row:
+            line += f" | {row['relative_to_none']:.3f} of none's"
         if "ratio" in row:
             line += f" | bare mjx.step {row['bare_steps_per_s']:12,.0f} steps/s (compile {row['bare_compile_s']:5.1f} s) | ratio {row['ratio']:.2f}"
         print(line, flush=True)

@@ -101,6 +101,9 @@ def _add_report(sub):
     p.add_argument("--envelope-rounds", type=int, help="rounds of the search for the envelope's edge (default 2)")
     p.add_argument("--envelope-seconds", type=float, help="simulated seconds per envelope world (default 8)")
     p.add_argument("--no-envelope", action="store_true", help="skip the robustness envelope (no simulation)")
+    p.add_argument("--randomize", metavar="NAME|FILE", action="append", default=[],
+                   help="add the envelope's lines under this randomization (a preset of configs/randomize or a "
+                   ".yaml file; repeatable); a folder's own randomization is always added")
     p.add_argument("--no-snapshots", action="store_true", help="skip the rendered snapshots")
     p.add_argument("--json", action="store_true", help="print the report's JSON summary on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -351,7 +354,13 @@ def _cmd_report(args) -> int:
         check_folder(args.out.parent, "--out")
     search = {k: getattr(args, f"envelope_{k}") for k in ("levels", "worlds", "rounds", "seconds")}
     search = dataclasses.replace(envelope.Options(), **{k: v for k, v in search.items() if v is not None})
-    opts = make.Options(envelope=not args.no_envelope, snapshots=not args.no_snapshots, search=search)
+    from bhr6p_jax.sim import randomize
+
+    presets = tuple(randomize.load(r) for r in args.randomize)
+    if presets and args.no_envelope:
+        raise config_lib.ConfigError("--randomize: adds lines to the envelope, which --no-envelope skips")
+    opts = make.Options(envelope=not args.no_envelope, snapshots=not args.no_snapshots, search=search,
+                        randomize=presets)
     data = make.build(args.results, args.out, opts, show_progress=not args.quiet)
     if args.json:
         print(json.dumps(data))

@@ -50,6 +50,7 @@ def _ladder_module():
     (["--gait", "foot_lift_m"], "error: --gait wants KEY=VALUE, got 'foot_lift_m'"),
     (["--engine", "stabilizer.dcm.gain"], "error: --engine wants KEY=VALUE"),
     (["--gait", "bogus_key=1"], "error: unknown key 'gait.bogus_key'"),
+    (["--randomize", "bogus"], "error: unknown randomize preset 'bogus'"),
 ])
 def test_the_ladders_bad_arguments_are_one_line_errors(argv, needle):
     with pytest.raises(SystemExit) as exit_info:

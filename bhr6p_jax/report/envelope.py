@@ -9,7 +9,14 @@ Five difficulty axes, each a sequence of worlds that grows harder with one numbe
 * ``slope_roll_deg``: a plate of :data:`ROLL_AXIS_PITCH_DEG` pitch with this roll (a roll needs
   a pitch: see :class:`~bhr6p_jax.terrain.spec.SlopeParams`);
 * ``rough_amplitude_m``: random plane waves of this peak height from 0.5-0.8 m on;
-* ``speed_kmh``: flat ground at this commanded speed.
+* ``speed_kmh``: flat ground at this commanded speed;
+* ``push_impulse_n_s``: flat ground and one push on the trunk of this impulse, held for
+  :data:`PUSH_DURATION_S` from a time drawn in :data:`PUSH_START_S` (the steady walk), toward a
+  heading drawn per world.
+
+A parameter set may walk a randomized robot (:mod:`bhr6p_jax.sim.randomize`, a preset such as
+``realistic``): its line is then the set's under that randomization, drawn per world as a
+rollout draws it (worlds that share an axis, a level and a replicate share the draw too).
 
 Terrain axes are walked at the nominal speed (the folder's).  Every world of every parameter
 set and axis is a world of one compiled program per engine setting, run in chunks of
@@ -65,7 +72,10 @@ AXES = (
     Axis("slope_roll_deg", f"slope roll (at {ROLL_AXIS_PITCH_DEG:g} deg pitch)", "deg", 0.0, 8.0),
     Axis("rough_amplitude_m", "rough ground (peak height)", "m", 0.0, 0.05),
     Axis("speed_kmh", "speed on flat ground", "km/h", 1.0, 6.0),
+    Axis("push_impulse_n_s", "push on the trunk (impulse)", "N s", 0.0, 40.0),
 )
+PUSH_DURATION_S = 0.1
+PUSH_START_S = (2.0, 4.0)
 AXIS_NAMES = tuple(a.name for a in AXES)
 
 SLOPE = {"kind": "slope", "start_x_m": [0.5, 0.8], "length_m": 8.0}
@@ -115,10 +125,21 @@ class ParamSet:
     label: str
     controller: str
     overrides: tuple = ()  # ((dotted name, value as a tuple or float), ...)
+    randomize: Any = None  # a RandomizeConfig (None: the ideal robot)
 
     @property
     def overrides_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.overrides}
+
+
+def with_presets(sets: list[ParamSet], presets) -> list[ParamSet]:
+    """Every set on the ideal robot, then every set under each randomization of ``presets``
+    (:class:`~bhr6p_jax.sim.randomize.RandomizeConfig`; ``none`` ones are the ideal robot)."""
+    out = list(sets)
+    for p in presets:
+        if p is not None and p.on:
+            out += [dataclasses.replace(s, label=f"{s.label} [{p.name}]", randomize=p) for s in sets]
+    return out
 
 
 def _frozen(overrides: Mapping[str, Any]) -> tuple:
@@ -321,7 +342,7 @@ def _level_heights(t: Terrain, axis: str, level: float, n: int, key) -> np.ndarr
     elif axis == "slope_roll_deg":
         pieces, _ = course.slope(_spec(SLOPE, alpha_deg=ROLL_AXIS_PITCH_DEG, beta_deg=float(level)).params,
                                  draws)
-    else:  # speed: flat ground
+    else:  # speed and pushes: flat ground
         return np.zeros((n, y.size, x.size))
     return course_heights(pieces, x, y)
 
@@ -431,9 +452,40 @@ def engine_programs(sets: list[ParamSet], ecfg) -> tuple[list, np.ndarray]:
     """
     from bhr6p_jax.sim import engine
 
-    per_set = [engine.for_controller(ecfg, s.controller) for s in sets]
+    per_set = [dataclasses.replace(engine.for_controller(ecfg, s.controller), randomize=_program_randomize(s))
+               for s in sets]
     programs = list(dict.fromkeys(per_set))
     return programs, np.array([programs.index(e) for e in per_set])
+
+
+def _program_randomize(s: ParamSet):
+    """The static randomization of ``s``'s program: its preset's, with one push per world (whose
+    force every world but those of the push axis sets to zero)."""
+    from bhr6p_jax.sim import randomize
+
+    base = s.randomize if s.randomize is not None else randomize.OFF
+    one = lambda v: randomize.Range(float(v), float(v))
+    push = randomize.PushConfig(count=1, start_s=randomize.Range(*PUSH_START_S), force_n=one(1.0),
+                                duration_s=one(PUSH_DURATION_S), direction_deg=randomize.Range(0.0, 360.0))
+    return dataclasses.replace(base, push=push)
+
+
+def _world_randomization(rz, t: Terrain, mjx_model, in_axes, seed: int, rep_id, axis_idx, level):
+    """Per world (all of a round's): the program's batched model fields (NumPy), its ``in_axes``
+    and the engine's draws, with each push scaled to its world's impulse (zero off the push axis)."""
+    from bhr6p_jax.sim import randomize
+
+    draws = randomize.draw_worlds(rz, seed, len(rep_id), indices=rep_id)
+    impulse = np.where(axis_idx == AXIS_NAMES.index("push_impulse_n_s"), level, 0.0)
+    draws["push_force_n"] = (draws["push_force_n"] * (impulse / PUSH_DURATION_S)[:, None, None]).astype(np.float32)
+    fields = randomize.model_fields(rz)
+    if fields:
+        m, in_axes = randomize.apply_to_model(rz, t.model, mjx_model, in_axes, draws)
+        model = {k: np.asarray(getattr(m, k)) for k in fields}
+    else:
+        model = {}
+    robot = {k: v for k, v in draws.items() if k not in randomize.MODEL_FIELDS}
+    return model, in_axes, robot
 
 
 def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress: bool = True,
@@ -471,6 +523,7 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
     controller, step_info = select_controller()
     mjx_model = mjx.put_model(t.model)
     in_axes = jax.tree.map(lambda _: None, mjx_model).tree_replace({"hfield_data": 0})
+    rz_seed = int(jax.random.randint(jax.random.fold_in(jax.random.PRNGKey(options.seed), 9), (), 0, 2**30))
     plans: dict[float, Any] = {}
 
     def plan_for(speed):
@@ -514,9 +567,11 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
         qpos = np.stack([q for _, q in world_plans])[:, None]
         round_key = jax.random.fold_in(base_key, 100 + r)
         keys = np.asarray(jax.vmap(lambda i: jax.random.fold_in(round_key, i))(jnp.asarray(rep_id)))[:, None]
-        inits = engine.WorldInit(qpos=qpos, key=keys, terrain=())
         params = jax.tree.map(lambda *x: np.stack(x)[set_idx][:, None], *set_params)
-        world_args = (data[:, None], plan_b, params, inits)
+        # Each program's randomized robot for every world of the round (a program runs only its
+        # own worlds); the draws follow the replicate, so sets that share it share them.
+        rz_worlds = [_world_randomization(pcfg.randomize, t, mjx_model, in_axes, rz_seed + r,
+                                          np.asarray(rep_id), axis_idx, level) for pcfg in programs]
 
         # Each program's worlds, in chunks; the last chunk is padded with its last world, so that
         # every chunk has the compiled shape.
@@ -527,27 +582,34 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
             chunks += [(pi, idx[np.minimum(np.arange(lo, lo + chunk), idx.size - 1)])
                        for lo in range(0, idx.size, chunk)]
 
-        def chunk_args(take):
-            d, plan_c, params_c, inits_c = jax.tree.map(lambda x: np.asarray(x)[take], world_args)
-            return mjx_model.tree_replace({"hfield_data": jnp.asarray(d)}), plan_c, params_c, inits_c
+        def chunk_args(pi, take):
+            model_f, _, robot = rz_worlds[pi]
+            fields = {"hfield_data": jnp.asarray(data[take][:, None])}
+            fields.update({k: jnp.asarray(v[take][:, None]) for k, v in model_f.items()})
+            plan_c, params_c = jax.tree.map(lambda x: np.asarray(x)[take], (plan_b, params))
+            inits_c = engine.WorldInit(qpos=qpos[take], key=keys[take], terrain=(),
+                                       robot=jax.tree.map(lambda v: v[take][:, None], robot))
+            return mjx_model.tree_replace(fields), plan_c, params_c, inits_c
 
         for pi, pcfg in enumerate(programs):
             chunk = chunk_of[pi]
             if (cache_key, chunk, pcfg) in _COMPILED:
                 continue
-            inner = engine.make_rollout(t.model, controller, pcfg, model_in_axes=in_axes, step_with_info=step_info)
-            outer = jax.jit(jax.vmap(inner, in_axes=(in_axes, 0, 0, 0)))
-            what = "with" if pcfg.stabilizer.on else "without"
+            p_axes = rz_worlds[pi][1]
+            inner = engine.make_rollout(t.model, controller, pcfg, model_in_axes=p_axes, step_with_info=step_info)
+            outer = jax.jit(jax.vmap(inner, in_axes=(p_axes, 0, 0, 0)))
+            what = ("with" if pcfg.stabilizer.on else "without") + " the stabilizer" + (
+                f", randomize {pcfg.randomize.name}" if pcfg.randomize.name != "none" else "")
             first = next(take for p_, take in chunks if p_ == pi)
             with progress.compiling(f"the envelope's rollout ({chunk} worlds x {options.seconds:g} s, "
-                                f"{what} the stabilizer)", show_progress) as c:
-                _COMPILED[(cache_key, chunk, pcfg)] = outer.lower(*chunk_args(first)).compile()
+                                f"{what})", show_progress) as c:
+                _COMPILED[(cache_key, chunk, pcfg)] = outer.lower(*chunk_args(pi, first)).compile()
             compile_s += c["seconds"]
         outs, order = [], []
         with progress.phase(f"envelope round {r + 1} of {options.rounds} ({n_worlds} worlds in "
                             f"{len(chunks)} chunks)", show_progress) as c:
             for pi, take in chunks:
-                out = jax.block_until_ready(_COMPILED[(cache_key, chunk_of[pi], programs[pi])](*chunk_args(take)))
+                out = jax.block_until_ready(_COMPILED[(cache_key, chunk_of[pi], programs[pi])](*chunk_args(pi, take)))
                 keep = np.concatenate([[True], take[1:] != take[:-1]])  # not the padding
                 outs.append(jax.tree.map(lambda x: np.asarray(x)[keep, 0], out))
                 order.append(take[keep])

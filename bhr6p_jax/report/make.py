@@ -29,6 +29,9 @@ class Options:
     envelope: bool = True
     snapshots: bool = True
     search: envelope_lib.Options = envelope_lib.Options()
+    # Randomizations (RandomizeConfig) whose lines the envelope adds to the ideal robot's, besides
+    # the folder's own randomization.
+    randomize: tuple = ()
 
 
 def _jsonable(v):
@@ -241,6 +244,9 @@ class _Report:
             return
         f = self.f
         sets = envelope_lib.parameter_sets(f.chosen_label, f.controller, f.overrides)
+        own = getattr(f.config, "randomize", None) if f.config is not None else None
+        presets = list(dict.fromkeys(p for p in (own, *self.opts.randomize) if p is not None and p.on))
+        sets = envelope_lib.with_presets(sets, presets)
         opt = self.opts.search
         gait = f.gait
         heading = f.config.engine.heading if f.config is not None else None

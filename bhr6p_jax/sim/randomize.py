@@ -274,9 +274,9 @@ def to_mapping(cfg: RandomizeConfig) -> dict:
 
 # ---- draws --------------------------------------------------------------------------------------
 
-def _world_keys(seed: int, n_worlds: int, start: int = 0):
+def _world_keys(seed: int, indices):
     base = jax.random.fold_in(jax.random.PRNGKey(seed), SEED_STREAM)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(start, start + n_worlds, dtype=jnp.uint32))
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, jnp.uint32))
 
 
 _FIELD_INDEX = {f.name: i for i, f in enumerate(dataclasses.fields(RandomizeConfig))}
@@ -300,12 +300,15 @@ def _periods(keys, stream: int, r: Range) -> np.ndarray:
     return np.minimum(np.floor(r.lo + (r.hi - r.lo + 1.0) * u), r.hi).astype(np.int32)
 
 
-def draw_worlds(cfg: RandomizeConfig, seed: int, n_worlds: int, start: int = 0) -> dict:
-    """Each world's draws as NumPy arrays with a leading world axis (worlds ``start ..``).
+def draw_worlds(cfg: RandomizeConfig, seed: int, n_worlds: int, start: int = 0, indices=None) -> dict:
+    """Each world's draws as NumPy arrays with a leading world axis: of worlds ``start`` to
+    ``start + n_worlds - 1``, or of the world indices ``indices`` (then ``n_worlds`` is theirs).
 
     Only what ``cfg`` varies is drawn; the engine and :func:`apply_to_model` read only that.
     """
-    keys = _world_keys(seed, n_worlds, start)
+    if indices is None:
+        indices = np.arange(start, start + n_worlds)
+    keys = _world_keys(seed, indices)
     out: dict = {}
     u = lambda name, shape=(): _uniform(keys, _FIELD_INDEX[name], getattr(cfg, name), shape)
     n_bodies = len(robot_body_ids())
