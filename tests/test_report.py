@@ -262,8 +262,10 @@ def test_envelope_edge_is_the_last_level_passing_with_every_easier_one():
 def test_envelope_sets_and_their_engine_programs():
     """``paper`` and the baselines run without the stabilizer and the heading hold, the folder's
     ``hierarchical`` set with them: two programs where such a set is among them, else one."""
+    import dataclasses
+
     from bhr6p_jax.control import heading
-    from bhr6p_jax.sim import engine
+    from bhr6p_jax.sim import engine, randomize
 
     base = envelope.parameter_sets(None)
     assert [(s.label, s.controller) for s in base] == [
@@ -280,10 +282,20 @@ def test_envelope_sets_and_their_engine_programs():
 
     ecfg = engine.EngineConfig(heading=heading.HeadingConfig(gain_per_s=3.0))
     programs, per_set = envelope.engine_programs(sets, ecfg)
-    assert per_set.tolist() == [0, 1, 1, 1] and programs[0] == ecfg
+    assert per_set.tolist() == [0, 1, 1, 1]
+    # every program carries the push axis's one push; otherwise the sets' own engine settings
+    assert dataclasses.replace(programs[0], randomize=ecfg.randomize) == ecfg
+    assert programs[0].randomize.push.count == 1 and not programs[0].randomize.model_on
     assert programs[1].stabilizer.on is False and not programs[1].heading.on
     programs, per_set = envelope.engine_programs(base, ecfg)
     assert per_set.tolist() == [0, 0, 0] and programs[0].stabilizer.on is False
+    # a randomization is a program of its own, for every set under it
+    real = randomize.load("realistic")
+    both = envelope.with_presets(base, [real, randomize.OFF])
+    assert [s.label for s in both] == ["paper", "spring_damper", "position",
+                                       "paper [realistic]", "spring_damper [realistic]", "position [realistic]"]
+    programs, per_set = envelope.engine_programs(both, ecfg)
+    assert per_set.tolist() == [0, 0, 0, 1, 1, 1] and programs[1].randomize.model_on
 
 
 def test_envelope_puts_each_program_s_worlds_back_in_place(monkeypatch):

@@ -22,9 +22,9 @@ joint_damping_scale: [0.5, 1.5]
 # Servo gains: a position loop's stiffness and damping as tuned per drive, +-20 %.
 servo_kp_scale: [0.8, 1.2]
 servo_kv_scale: [0.8, 1.2]
-# A command reaches the drives one or two 4 ms control periods after it is computed (bus cycle
-# plus the drive's own loop).
-servo_delay_periods: [1, 2]
+# A command reaches the drives one 4 ms control period after the sensors it was computed from
+# were read (the bus cycle: read, compute, write at the next cycle's start).
+servo_delay_periods: 1
 # Absolute joint encoders after calibration: a few tenths of a degree.
 encoder_offset_rad: [-0.004, 0.004]
 # Six-axis ankle sensors of this size: noise of a few newtons and tenths of a newton metre,
@@ -40,5 +40,7 @@ imu_attitude_noise_rad: 0.002
 imu_attitude_bias_rad: [-0.008, 0.008]
 imu_rate_noise_rad_s: 0.01
 imu_rate_bias_rad_s: [-0.005, 0.005]
-# The sensors reach the controller at the next control period at most.
+# The force/torque sensors and the IMU sit on their own bus or behind their own filters: their
+# readings may arrive one control period later still, so the whole loop is late by one or two
+# periods.
 sensor_delay_periods: [0, 1]
