@@ -7,16 +7,19 @@ the ``position`` controller (no feedback, so an effect shows as it is).
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+import yaml
 from mujoco import mjx
 
 from bhr6p_jax import config as config_lib
 from bhr6p_jax.robot import constants as rc
 from bhr6p_jax.sim import randomize, runner
 
+ROOT = Path(__file__).resolve().parents[1]
 SEED = 7
 # Tolerances of the physical checks (the static ones hold to float rounding).
 STATIC_FORCE_REL = 0.01  # the F/T sensors remove the foot's nominal weight: ~0.4 % of the load
@@ -238,3 +241,27 @@ def test_a_push_gives_the_trunk_its_impulse(effects):
     standing = (t > 0.19) & (t < 0.55)
     slide = np.abs(feet[:, standing][:, -1] - feet[:, standing][:, 0]).max(-1)
     assert slide[0] < 0.001 and slide[11] < 0.002 and slide[10] > max(0.004, 3.0 * slide[11])
+
+
+def test_sweeps_and_tuning_files_take_a_randomization(tmp_path):
+    from bhr6p_jax.tune import gradient, sweep
+
+    data = yaml.safe_load((ROOT / "sweeps" / "quick.yaml").read_text())
+    plain = sweep.parse(data)
+    assert plain.randomize == "none" and "randomize" not in plain.resolved()  # earlier files still match
+    s = sweep.parse({**data, "randomize": "realistic"})
+    assert s.resolved()["randomize"] == "realistic" and s.run_config().randomize.name == "realistic"
+    assert sweep.parse(data, randomize="push").run_config().randomize.push_on  # --randomize wins
+    (tmp_path / "r.yaml").write_text("friction: [0.5, 0.7]\n")
+    s = sweep.parse({**data, "randomize": "r.yaml"}, base=tmp_path)  # a file next to the sweep file
+    assert s.run_config().randomize.friction == randomize.Range(0.5, 0.7)
+    with pytest.raises(config_lib.ConfigError, match="^randomize: unknown randomize preset 'nope'"):
+        sweep.parse({**data, "randomize": "nope"})
+    with pytest.raises(config_lib.ConfigError, match="^randomize: expected a preset name"):
+        sweep.parse({**data, "randomize": 3})
+    tdata = yaml.safe_load((ROOT / "configs" / "tune" / "quick.yaml").read_text())
+    t = gradient.parse({**tdata, "randomize": "realistic"})
+    assert t.resolved()["randomize"] == "realistic"
+    assert t.run_config(t.train).randomize.name == "realistic"
+    assert gradient.tuned_config(t, {})["randomize"] == "realistic"
+    assert "randomize" not in gradient.parse(tdata).resolved()
