@@ -284,8 +284,9 @@ def make_rollout(
             noise = jnp.zeros((2, 6))
             if cfg.ft_noise_n > 0.0:
                 noise = cfg.ft_noise_n * jax.random.normal(jax.random.fold_in(key_n, k), (2, 6))
-            # ``obs`` is what the controller reads; ``wrench6`` the true ground wrench, which the
-            # metrics judge (they differ where the randomized sensors err).
+            # ``obs`` is what the controller reads; ``wrench6`` and ``true_wrench`` the ground wrench
+            # as the simulator gives it (with ``ft_noise_n``'s noise, as before), which the metrics
+            # judge: they differ where the randomized sensors err.
             obs, wrench6 = _observe(d, plan_t, weight_n, noise)
             true_wrench, true_quat = obs.wrench, obs.body_quat
             if sensing:
