@@ -122,6 +122,7 @@ def effects():
     """One world per effect, standing (0.6 s of stand, then the first steps' references)."""
     cfg_all = dataclasses.replace(
         randomize.load("realistic"), sensor_delay_periods=randomize.Range(0.0, 3.0),
+        servo_delay_periods=randomize.Range(0.0, 3.0),  # delay lines long enough for the draws below
         push=randomize.PushConfig(count=1, start_s=randomize.Range(0.2, 0.2), force_n=randomize.Range(0.0, 500.0),
                                   duration_s=randomize.Range(0.02, 0.02), direction_deg=randomize.Range(0.0, 0.0)))
     n = 12
