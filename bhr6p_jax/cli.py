@@ -217,6 +217,8 @@ def _cmd_reproduce(args) -> int:
     if args.json:
         print(json.dumps(table, default=float))
     else:
+        if base.randomize is not None and base.randomize.on:
+            print(f"randomized robots: {base.randomize.name} (every experiment's worlds, each controller's)")
         print(reproduce.format_table(results))
         print(f"plots and results.json in {args.out}")
     return 0
