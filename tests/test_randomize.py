@@ -253,6 +253,8 @@ def test_sweeps_and_tuning_files_take_a_randomization(tmp_path):
     s = sweep.parse({**data, "randomize": "realistic"})
     assert s.resolved()["randomize"] == "realistic" and s.run_config().randomize.name == "realistic"
     assert sweep.parse(data, randomize="push").run_config().randomize.push_on  # --randomize wins
+    assert sweep.best_config(s, {})["randomize"] == "realistic"  # its best replays the same robots
+    assert "randomize" not in sweep.best_config(plain, {})
     (tmp_path / "r.yaml").write_text("friction: [0.5, 0.7]\n")
     s = sweep.parse({**data, "randomize": "r.yaml"}, base=tmp_path)  # a file next to the sweep file
     assert s.run_config().randomize.friction == randomize.Range(0.5, 0.7)

@@ -395,7 +395,9 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
     if rz.on:
         from bhr6p_jax.sim import randomize
 
-        resolved["randomize"] = randomize.to_mapping(rz)
+        # a preset by its name (a report then labels its worlds so), anything else spelled out
+        named = rz.name in randomize.presets() and randomize.load(rz.name) == rz
+        resolved["randomize"] = rz.name if named else randomize.to_mapping(rz)
     files = {
         "metrics.json": json.dumps(metrics).encode(),
         "summary.json": json.dumps(summary, indent=2).encode(),

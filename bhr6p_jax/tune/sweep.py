@@ -700,6 +700,8 @@ def best_config(sweep: Sweep, leaves: Mapping[str, np.ndarray]) -> dict:
         },
         "gait": {"speed_kmh": sweep.speed_kmh},
         "controller": controller_section(leaves),
+        # the sweep's randomized robots too, so that the replay walks the same worlds
+        **({"randomize": sweep.randomize} if sweep.randomize != "none" else {}),
     }
 
 
