@@ -268,3 +268,11 @@ def test_sweeps_and_tuning_files_take_a_randomization(tmp_path):
     assert t.run_config(t.train).randomize.name == "realistic"
     assert gradient.tuned_config(t, {})["randomize"] == "realistic"
     assert "randomize" not in gradient.parse(tdata).resolved()
+
+
+def test_the_defaults_are_the_models_own_values():
+    """A key at its default changes nothing: the friction defaults are the MJCF's."""
+    m = rc.load_model()
+    for gid in (*np.ravel(rc.SOLE_GEOM_IDS), *np.ravel(rc.SOLE_EDGE_GEOM_IDS), rc.FLOOR_GEOM_ID):
+        assert m.geom_friction[gid, 0] == randomize.OFF.friction.lo
+        assert m.geom_friction[gid, 1] == pytest.approx(randomize.OFF.torsional_friction_m.lo)
