@@ -1,6 +1,6 @@
 """Robustness envelope: success rate against terrain difficulty, from one batched search.
 
-Five difficulty axes, each a sequence of worlds that grows harder with one number:
+Six difficulty axes, each a sequence of worlds that grows harder with one number:
 
 * ``stair_height_m``: the ``fig10`` course (``reproduce.FIG10_TERRAIN``) at this height: one
   step up and, 1.8 m later, down, its edge drawn in 0.62-0.78 m so that the touchdown phase on it

@@ -40,8 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bhr6p_jax.config import ConfigError, read_text
-from bhr6p_jax.terrain.spec import Range, coerce_field, drawn, static
+from bhr6p_jax.config import ConfigError, load_yaml
+from bhr6p_jax.terrain.spec import Range, coerce_field, drawn, is_file_name, static
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "randomize"
 """Where named presets live: ``configs/randomize/NAME.yaml`` in the repository."""
@@ -180,8 +180,6 @@ def presets() -> list[str]:
 
 def load(name_or_path: str | Path | Mapping | None) -> RandomizeConfig:
     """A preset name (``configs/randomize/NAME.yaml``; ``none``), a ``.yaml`` file, or a mapping."""
-    import yaml
-
     if name_or_path is None or isinstance(name_or_path, RandomizeConfig):
         return name_or_path or OFF
     if isinstance(name_or_path, Mapping):
@@ -189,7 +187,7 @@ def load(name_or_path: str | Path | Mapping | None) -> RandomizeConfig:
     text = str(name_or_path)
     if text == NONE:
         return OFF
-    if isinstance(name_or_path, Path) or text.lower().endswith((".yaml", ".yml")):
+    if is_file_name(name_or_path):
         path, name = Path(text), Path(text).stem
         if not path.exists():
             raise RandomizeError(f"randomize file not found: {path}")
@@ -201,15 +199,9 @@ def load(name_or_path: str | Path | Mapping | None) -> RandomizeConfig:
         if not path.is_file():
             raise RandomizeError(f"unknown randomize preset '{text}' (known: {', '.join(presets())})")
     try:
-        data = yaml.safe_load(read_text(path, "randomize file"))
+        data = load_yaml(path, "randomize file")
     except ConfigError as err:
         raise RandomizeError(str(err)) from None
-    except yaml.YAMLError:
-        raise RandomizeError(f"{path.name}: not valid YAML") from None
-    if data is None:
-        return dataclasses.replace(OFF, name=name)
-    if not isinstance(data, Mapping):
-        raise RandomizeError(f"{path.name}: expected a mapping of randomize keys at the top level")
     try:
         return parse(data, name=name)
     except RandomizeError as err:
