@@ -30,18 +30,17 @@ paradox of Sec. III-C: Balance is designed slower and larger, so Compliance
 absorbs first and Balance takes over.
 
 **Defaults** (L = 0.8 m, T = 0.1 s, q = (100, 30, 10), r = 1):
-k = [2.05, 5.48, 4.73], poles -2.72 and -2.01 rad/s (over-damped), DC
-``k1/k2`` = 0.37 rad/m (0.21 deg per cm of ZMP error), t63 about 0.9 s;
-compare Compliance, t90 = 20 ms.  Balance is slow and acts on what persists
+k = [2.05, 5.48, 4.73], over-damped, DC ``k1/k2`` = 0.37 rad/m (0.21 deg
+per cm of ZMP error); its step response is tens of times slower than
+Compliance's (``tests/test_control.py``).  Balance is slow and acts on what persists
 (a tilting ground, a leaning body), Compliance on what is sudden.
 Why so gentle: on the real robot an ankle rotation moves the ZMP at once
 through the body's acceleration, ``P ~ -L dq + (L^2/g) dq_ddot``, with no lag.
 The closed loop then has a high-frequency loop gain ``(L^2/g) k1`` of positive
-sign, which must stay well below one.  Measured at 4.09 km/h on flat ground
-(4 worlds x 10 s, hierarchy with Holding, Compliance and VSA): q = (1e5, 3e4,
-1) (``k1`` = 200, loop gain 13) falls within 2.6 s, q = (300, 100, 10) (loop
-gain 0.34) within 5-8 s, q = (100, 30, 10) (loop gain 0.13) walks all 10 s
-with a ZMP tracking RMS of 70 mm.  Clamp 0.26 rad (15 deg), since a tilted
+sign, which must stay well below one: on flat ground the walk fell with
+weights whose loop gain was above one, and with weights whose loop gain was
+a third, but not with the defaults', 0.13 (``benchmarks/RESULTS.md``, "Which
+parts of the hierarchy matter").  Clamp 0.26 rad (15 deg), since a tilted
 ground needs ankle angles beyond the +-5 deg of the compliance clamps.
 """
 from __future__ import annotations

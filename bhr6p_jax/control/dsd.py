@@ -26,37 +26,35 @@ tau_x > tau_x_d -> droll > 0).  In steady state ``y = (k1/k2) (F_rel - F_d)``:
 ``k1/k2`` is the DC compliance (m/N or rad/(N m)).
 
 **Defaults** (SI; LQR weights ``q`` on ``[F, e, e_dot]``, ``r`` = 1; gains from
-:func:`dsd_gains`, closed-loop numbers for a step force error):
+:func:`dsd_gains`, DC compliance ``k1/k2`` from :func:`dc_compliance`):
 
 =================  =====================================  ================================
-controller/axis    model ``K1, D1, K2, D2`` / ``q``       closed loop
+controller/axis    model ``K1, D1, K2, D2`` / ``q``       gain ``k``, DC compliance
 =================  =====================================  ================================
 holding z          2e6, 1500, 20, 2e4 (paper) /           k = [6.97, 7.06e4, 1301];
-                   (50, 5e9, 1)                           DC 9.9e-5 m/N (100 N -> 9.9 mm);
-                                                          t63 18.5 ms, t90 41.5 ms
+                   (50, 5e9, 1)                           DC 9.9e-5 m/N (100 N -> 9.9 mm)
 holding pitch,     2e4, 15, 0.2, 200 (paper ratios,       k = [307, 7.06e4, 1218];
 roll               lever 0.1 m) / (1e5, 5e9, 1)           DC 4.3e-3 rad/(N m) (10 N m ->
-                                                          2.5 deg); t63 17 ms, t90 39 ms
+                                                          2.5 deg)
 compliance z       2e7, 1.5e4, 200, 2e5 (x10) /           k = [3.99, 1.57e5, 1435];
-                   (16, 2.5e10, 1)                        DC 2.5e-5 m/N (3.9x stiffer);
-                                                          t63 9.2 ms, t90 20 ms
+                   (16, 2.5e10, 1)                        DC 2.5e-5 m/N (3.9x stiffer)
 compliance pitch,  2e5, 150, 2, 2000 (x10) /              k = [272, 1.58e5, 1427];
 roll               (7.5e4, 2.5e10, 1)                     DC 1.7e-3 rad/(N m) (10 N m ->
-                                                          1.0 deg); t63 9.1 ms, t90 20 ms
+                                                          1.0 deg)
 =================  =====================================  ================================
 
-All closed loops are over-damped (poles -1244/-57 rad/s for holding z,
--1157/-61 for holding pitch/roll, -1315/-120 and -1307/-121 for compliance):
-the fast pole is ~5/dt at 4 ms, which an explicit Euler step could not
-integrate; the exact update does.  ``q`` and ``r``
+All closed loops are over-damped (two real poles, Compliance's settling about twice
+as fast as Holding's): the fast pole is ~5/dt at 4 ms, which an explicit Euler step
+could not integrate; the exact update does.  ``q`` and ``r``
 act only through their ratio (``(q, r)`` and ``(c q, c r)`` give the same gain),
 and the ``e_dot`` weight ``q[2]`` barely matters at these settings.
 
 **Fig. 9.**  The passive DSD (:func:`dsd_step_response`) responds faster at first
 and slower later than a spring-damper of equal final value and equal t50, for
 any parameters.  The closed loop of Eq. (4) is a second-order low-pass without
-zeros and does the opposite (holding z: t10 2.6 ms, t90 41.4 ms; spring-damper of
-equal DC compliance and t50 = 13.0 ms: t10 2.0 ms, t90 43.3 ms); see the tests.
+zeros and does the opposite: against a spring-damper of equal DC compliance and
+equal t50, holding z is slower to 10 % of its final value and faster to 90 %
+(``tests/test_control.py``).
 
 Outputs are clamped with anti-windup to ``±clamp_z_m`` and ``±clamp_angle_rad``
 (parameters, 0.02 m and 5 deg by default as in the public BHR-6P walking code; on

@@ -2,8 +2,9 @@
 
 Not in the paper.  The plan walks along +x with zero yaw, and every controller
 of Fig. 2 acts on the ankle's height, pitch and roll, so nothing restores the
-trunk's yaw: it is neutrally stable, and a blind walk turns (on a plane, 8-19
-deg by 16 s and up to 2.9 m sideways; ``benchmarks/RESULTS.md``).  This controller
+trunk's yaw: it is neutrally stable, and a blind walk turns and drifts sideways,
+even on a plane, until it can walk off a course of finite width
+(``benchmarks/RESULTS.md``, "A heading hold").  This controller
 adds a yaw ``o_i`` of foot ``i`` relative to the pelvis before inverse
 kinematics, that is a rotation of the hip's yaw joint.
 
@@ -19,13 +20,13 @@ the offset changes decides whether that holds:
   lands with the pelvis's own yaw (a foot turned in the air only swings);
 * double support: both offsets are held.  With both feet planted, a change
   of one hip's yaw twists a lightly loaded foot on the ground instead of the
-  trunk (measured: a 5 deg offset dropped at touchdown turned the walk the
-  other way, by under a degree a step).
+  trunk (a yaw offset dropped at touchdown turned the walk the other way, and
+  by far less than the offset: ``benchmarks/RESULTS.md``).
 
 ``psi_f`` is the IMU yaw through a first-order low-pass of time constant
-``filter_s``: within every step the trunk yaws by about +-4 deg and back with
-the swinging leg, and a proportional law on that swing winds the offsets up
-(on a plane, one of four worlds fell sooner than without the hold).  The
+``filter_s``: within every step the trunk yaws to and fro with the swinging
+leg, and a proportional law on that swing winds the offsets up (on a plane a
+walk then fell sooner than without the hold: ``benchmarks/RESULTS.md``).  The
 offsets are clipped to ``+-clamp_rad``.
 
 A :class:`HeadingConfig` with ``gain_per_s = 0`` is off: the rollout then gives

@@ -450,7 +450,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # Lower ground is followed as the foot travels (the planner's default travel profile),
         # so the foot keeps its lift above the predicted slope and its descent onto it is the
         # planned one; lowering it late added the slope's drop to the swing's own descent and
-        # landed the foot downhill at twice the speed.
+        # landed the foot downhill much faster (``benchmarks/RESULTS.md``).
         s_down = swing_blend(phase)
         blend = jnp.where(target > ground_z, s_up, s_down)
         swing_base = ground_z + (target - ground_z) * blend

@@ -185,8 +185,7 @@ class VsaParams(NamedTuple):
     Defaults: DC gain kp1/kp2 = 0.8; poles a double root at
     -sqrt(kp2/m2) = -30 rad/s (critically damped, time constant 33 ms);
     zero at -kp1/kd1 = -60 rad/s (17 ms) for a little lead; the step
-    response rises monotonically (no overshoot), reaching half its final
-    value at 38 ms and 63 % at 53 ms.  Closed through the encoders (the
+    response rises monotonically (no overshoot).  Closed through the encoders (the
     Nadir sees the adjustment; with ``K_H = 1`` and ideal servos) the loop
     is ``m2 s^2 + (kd2 + kd1) s + (kp2 + kp1)``: poles -36 +- 18j rad/s,
     and a constant height disturbance is compensated by the share
