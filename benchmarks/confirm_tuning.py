@@ -19,11 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-import bhr6p_jax  # noqa: F401
-from bhr6p_jax import config as config_lib
-from bhr6p_jax.reproduce import wilson_interval
-from bhr6p_jax.sim import runner
-from bhr6p_jax.tune.gradient import paired_p95_difference
+from bhr6p_jax import runtime
+
+# Before the imports below: importing the controllers starts JAX's backends, and XLA reads
+# XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
+from bhr6p_jax import config as config_lib  # noqa: E402
+from bhr6p_jax.reproduce import wilson_interval  # noqa: E402
+from bhr6p_jax.sim import runner  # noqa: E402
+from bhr6p_jax.tune.gradient import paired_p95_difference  # noqa: E402
 
 
 def main() -> int:

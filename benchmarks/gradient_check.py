@@ -20,9 +20,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import bhr6p_jax  # noqa: F401
-from bhr6p_jax.sim import runner
-from bhr6p_jax.tune import gradient
+from bhr6p_jax import runtime
+
+# Before the imports below: importing the controllers starts JAX's backends, and XLA reads
+# XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
+from bhr6p_jax.sim import runner  # noqa: E402
+from bhr6p_jax.tune import gradient  # noqa: E402
 
 
 def _peak_bytes():

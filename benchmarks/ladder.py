@@ -28,9 +28,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-import bhr6p_jax  # noqa: F401  (compilation cache, quiet MJX import)
-from bhr6p_jax import config as config_lib
-from bhr6p_jax.sim import runner
+from bhr6p_jax import runtime
+
+# Before the imports below: importing the controllers starts JAX's backends, and XLA reads
+# XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
+from bhr6p_jax import config as config_lib  # noqa: E402
+from bhr6p_jax.robot import constants as rc  # noqa: E402
+from bhr6p_jax.sim import runner  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RUNGS = ("flat", "speeds", "waves_3mm", "slope_up_2_5deg", "slope_up_5deg", "slope_down_5deg",
@@ -80,7 +86,7 @@ def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, en
     diverged = np.asarray(m["diverged"]).astype(bool)
     bad = int((fallen | diverged).sum())
     peak = np.asarray(m["impact_peak_n"])
-    weight = float(bhr6p_jax.robot.constants.ROBOT_WEIGHT_N)
+    weight = float(rc.ROBOT_WEIGHT_N)
     lo, hi = wilson(bad, args.batch)
     return {
         "rung": rung, "terrain": terrain, "speed_kmh": speed_kmh, "controller": controller,

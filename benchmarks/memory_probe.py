@@ -21,9 +21,14 @@ import time
 
 import jax
 
-import bhr6p_jax  # noqa: F401
-from bhr6p_jax import config as config_lib
-from bhr6p_jax.sim import runner, sharding
+from bhr6p_jax import runtime
+
+# Before the imports below: importing the controllers starts JAX's backends, and XLA reads
+# XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
+from bhr6p_jax import config as config_lib  # noqa: E402
+from bhr6p_jax.sim import runner, sharding  # noqa: E402
 
 
 def main():

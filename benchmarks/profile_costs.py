@@ -34,6 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bhr6p_jax import runtime
+
+# Before anything starts JAX's backends, in this process and in each worker (this same script):
+# XLA reads XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
@@ -97,7 +103,6 @@ def worker(args):
 
     if v.precision:
         jax.config.update("jax_default_matmul_precision", v.precision)
-    import bhr6p_jax  # noqa: F401
     from bhr6p_jax import config as config_lib
     from bhr6p_jax.sim import engine, runner
 

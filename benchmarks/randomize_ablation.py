@@ -17,10 +17,15 @@ import time
 import numpy as np
 import yaml
 
-import bhr6p_jax  # noqa: F401  (compilation cache, quiet MJX import)
-from bhr6p_jax import config as config_lib
-from bhr6p_jax.robot import constants as rc
-from bhr6p_jax.sim import randomize, runner
+from bhr6p_jax import runtime
+
+# Before the imports below: importing the controllers starts JAX's backends, and XLA reads
+# XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
+from bhr6p_jax import config as config_lib  # noqa: E402
+from bhr6p_jax.robot import constants as rc  # noqa: E402
+from bhr6p_jax.sim import randomize, runner  # noqa: E402
 
 GROUPS = {
     "delays": ("servo_delay_periods", "sensor_delay_periods"),

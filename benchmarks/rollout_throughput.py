@@ -24,9 +24,14 @@ import time
 import jax
 import jax.numpy as jnp
 
-import bhr6p_jax  # noqa: F401  (compilation cache, quiet MJX import)
-from bhr6p_jax import config as config_lib
-from bhr6p_jax.sim import engine, runner, sharding
+from bhr6p_jax import runtime
+
+# Before the imports below: importing the controllers starts JAX's backends, and XLA reads
+# XLA_FLAGS (the CPU scheduler flag) only when they start.
+runtime.configure_process()
+
+from bhr6p_jax import config as config_lib  # noqa: E402
+from bhr6p_jax.sim import engine, runner, sharding  # noqa: E402
 
 
 def bare_step_fn(mj_model, n_steps: int, model_in_axes=None):

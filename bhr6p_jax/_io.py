@@ -1,14 +1,97 @@
-"""Atomic writes: a kill leaves either the old file (or folder) or the new one, never half of it."""
+"""The package's files: bounded reads of small YAML files, JSON-ready values, and atomic writes
+(a kill leaves either the old file, or folder, or the new one, never half of it).
+
+Of the package only :mod:`bhr6p_jax.errors` is imported here, so that every layer can read and
+write files without an import cycle.
+"""
 from __future__ import annotations
 
 import ctypes
+import math
 import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
-from bhr6p_jax.config import ConfigError
+import numpy as np
+
+from bhr6p_jax.errors import ConfigError
+
+# Every YAML file this package reads is a few kilobytes; a larger one is a wrong file, refused
+# by its size before it is read and parsed.
+MAX_FILE_BYTES = 4 << 20
+
+
+def read_text(path: str | Path, what: str = "config file") -> str:
+    """The text of a small UTF-8 file, or :class:`ConfigError` saying in one line why not.
+
+    The error names the file, never its contents (a wrong file may hold anything).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{what} {p} is a folder, not a file")
+    if not p.is_file():
+        raise ConfigError(f"{what} not found: {p}" if not p.exists() else f"{what} {p} is not a regular file")
+    try:
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(f"{what} {p} has {size / 2**20:.1f} MiB, more than a YAML file of "
+                              f"this kind ever needs ({MAX_FILE_BYTES >> 20} MiB at most)")
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{what} {p} cannot be read ({err.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {p} is not a text file (expected UTF-8 YAML)") from None
+    if "\x00" in text:
+        raise ConfigError(f"{what} {p} is not a text file (it holds NUL bytes)")
+    return text
+
+
+def load_yaml(path: str | Path, what: str = "config file") -> dict:
+    import yaml
+
+    p = Path(path)
+    text = read_text(p, what)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        line = getattr(getattr(err, "problem_mark", None), "line", None)
+        where = f" (line {line + 1})" if line is not None else ""
+        raise ConfigError(f"{p}: not valid YAML{where}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: nested too deeply to be a {what}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{p}: expected a mapping of sections at the top level")
+    return dict(data)
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` as data that ``json.dumps`` writes as strict JSON.
+
+    Mappings become dicts with string keys, tuples and NumPy arrays (nested) lists, NumPy
+    scalars Python ones, and a non-finite number (a NaN, the infinite fall time of a world that
+    never fell) ``None``, i.e. ``null``: JSON has no such numbers, and ``json.dumps`` would write
+    ``NaN``, which strict readers refuse.  Anything else is returned as it is.
+    """
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    # bool before the numbers: it is an int, and NumPy's is neither
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
 
 
 def _umask() -> int:

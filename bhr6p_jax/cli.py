@@ -172,10 +172,11 @@ def _load_config(path: Path | None) -> dict:
 
 def _cmd_rollout(args) -> int:
     from bhr6p_jax import config as config_lib
+    from bhr6p_jax.errors import ConfigError
     from bhr6p_jax.sim import runner
 
     if args.overwrite and args.out is None:
-        raise config_lib.ConfigError("--overwrite: only with --out")
+        raise ConfigError("--overwrite: only with --out")
     cfg = config_lib.build(_load_config(args.config), _overrides(args))
     # Everything that can be refused is, before the minutes of compiling.
     runner.terrain_spec(cfg.run.terrain)
@@ -239,34 +240,30 @@ def _cmd_params(args) -> int:
     return 0
 
 
-def _json_float(v):
-    return v if not isinstance(v, float) or math.isfinite(v) else None
-
-
 def _cmd_sweep(args) -> int:
-    from bhr6p_jax import config as config_lib
     from bhr6p_jax import tune
-    from bhr6p_jax._io import check_folder
+    from bhr6p_jax._io import check_folder, jsonable
+    from bhr6p_jax.errors import ConfigError
     from bhr6p_jax.tune import distributed
 
     if args.resume and args.overwrite:
-        raise config_lib.ConfigError("--resume and --overwrite exclude each other")
+        raise ConfigError("--resume and --overwrite exclude each other")
     if args.chunk_delay_s < 0.0:
-        raise config_lib.ConfigError("--chunk-delay-s: expected a number >= 0")
+        raise ConfigError("--chunk-delay-s: expected a number >= 0")
     cluster = None
     launch_flags = {"--coordinator": args.coordinator, "--num-processes": args.num_processes,
                     "--process-id": args.process_id, "--init-timeout-s": args.init_timeout_s}
     if not args.distributed:
         given = next((k for k, v in launch_flags.items() if v is not None), None)
         if given is not None:
-            raise config_lib.ConfigError(f"{given}: only with --distributed")
+            raise ConfigError(f"{given}: only with --distributed")
     else:
         if args.dry_run:
-            raise config_lib.ConfigError("--dry-run: runs in one process, without --distributed")
+            raise ConfigError("--dry-run: runs in one process, without --distributed")
         launch = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
         timeout_s = distributed.INIT_TIMEOUT_S if args.init_timeout_s is None else args.init_timeout_s
         if not (math.isfinite(timeout_s) and timeout_s > 0.0):
-            raise config_lib.ConfigError("--init-timeout-s: expected a number > 0")
+            raise ConfigError("--init-timeout-s: expected a number > 0")
         try:
             distributed.initialize(launch, timeout_s)  # before anything else touches JAX
         except distributed.DistributedError as err:
@@ -304,7 +301,7 @@ def _cmd_sweep(args) -> int:
         best = result.best and {
             "candidate": result.best["candidate"],
             "parameters": result.best["parameters"],
-            "metrics": {k: _json_float(v) for k, v in result.best["metrics"].items()},
+            "metrics": jsonable(result.best["metrics"]),
             "config": str(result.best_config),
         }
         print(json.dumps({
@@ -323,18 +320,18 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from bhr6p_jax import config as config_lib
     from bhr6p_jax._io import check_folder
+    from bhr6p_jax.errors import ConfigError
     from bhr6p_jax.tune import gradient
 
     if args.resume and args.overwrite:
-        raise config_lib.ConfigError("--resume and --overwrite exclude each other")
+        raise ConfigError("--resume and --overwrite exclude each other")
     tune = gradient.load(args.file, out=args.out, randomize=args.randomize)
     check_folder(tune.out, "--out" if args.out is not None else "out")
     if args.resume and not (Path(tune.out) / gradient.CHECKPOINT).is_file():
         # A resume that silently started over would hide a mistyped folder and cost a whole run.
-        raise config_lib.ConfigError(f"--resume: {Path(tune.out) / gradient.CHECKPOINT} does not exist, so there "
-                                     f"is nothing to resume (drop --resume to start)")
+        raise ConfigError(f"--resume: {Path(tune.out) / gradient.CHECKPOINT} does not exist, so there "
+                          f"is nothing to resume (drop --resume to start)")
     result = gradient.run(tune, resume=args.resume, overwrite=args.overwrite, show_progress=not args.quiet)
     if args.json:
         print(json.dumps(gradient.summary(result)))
@@ -346,13 +343,13 @@ def _cmd_tune(args) -> int:
 def _cmd_report(args) -> int:
     import dataclasses
 
-    from bhr6p_jax import config as config_lib
     from bhr6p_jax._io import check_folder
+    from bhr6p_jax.errors import ConfigError
     from bhr6p_jax.report import envelope, make
 
     if args.out is not None:
         if args.out.is_dir():
-            raise config_lib.ConfigError(f"--out: {args.out} is a folder; expected a file name ending in .html")
+            raise ConfigError(f"--out: {args.out} is a folder; expected a file name ending in .html")
         check_folder(args.out.parent, "--out")
     search = {k: getattr(args, f"envelope_{k}") for k in ("levels", "worlds", "rounds", "seconds")}
     search = dataclasses.replace(envelope.Options(), **{k: v for k, v in search.items() if v is not None})
@@ -360,7 +357,7 @@ def _cmd_report(args) -> int:
 
     presets = tuple(randomize.load(r) for r in args.randomize)
     if presets and args.no_envelope:
-        raise config_lib.ConfigError("--randomize: adds lines to the envelope, which --no-envelope skips")
+        raise ConfigError("--randomize: adds lines to the envelope, which --no-envelope skips")
     opts = make.Options(envelope=not args.no_envelope, snapshots=not args.no_snapshots, search=search,
                         randomize=presets)
     data = make.build(args.results, args.out, opts, show_progress=not args.quiet)
@@ -421,9 +418,9 @@ COMMANDS = {"rollout": _cmd_rollout, "reproduce": _cmd_reproduce, "params": _cmd
 
 def _report_failure(err: BaseException) -> int:
     """One line on stderr for ``err``; its exit code.  Re-raises what is not a failure to report."""
-    from bhr6p_jax import config as config_lib
+    from bhr6p_jax.errors import ConfigError
 
-    if isinstance(err, (config_lib.ConfigError, FileNotFoundError, PermissionError)):
+    if isinstance(err, (ConfigError, FileNotFoundError, PermissionError)):
         sys.stderr.write(f"error: {err}\n")
         return 2
     if isinstance(err, KeyboardInterrupt):
@@ -437,6 +434,15 @@ def _report_failure(err: BaseException) -> int:
 
 
 def main(argv=None) -> int:
+    # First of all: XLA reads XLA_FLAGS when JAX starts its backends, which the commands do as
+    # soon as they import the controllers (this module imports nothing of JAX at its top).
+    from bhr6p_jax import runtime
+
+    try:
+        runtime.configure_process()
+    except ValueError as err:  # a bad $BHR6P_CPU_THREADS: bad input, like a bad flag
+        sys.stderr.write(f"error: {err}\n")
+        return 2
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

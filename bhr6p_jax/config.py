@@ -16,16 +16,23 @@ import typing
 
 import numpy as np
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping
 
-# ``paper`` is the hierarchy as printed: the parameters of ``hierarchical`` without the engine's
-# loops beyond the paper (``engine.stabilizer``, ``engine.heading``), which only ``hierarchical`` runs.
-CONTROLLERS = ("hierarchical", "paper", "spring_damper", "position")
+# The error and the file readers live in modules that import nothing above them, so that the
+# layers this module imports to build a run's settings (engine, randomization, terrain) can use
+# them without importing this module back; they stay importable from here.
+from bhr6p_jax._io import MAX_FILE_BYTES, load_yaml, read_text  # noqa: F401  (re-exported)
+from bhr6p_jax.errors import ConfigError  # noqa: F401  (re-exported)
 
 
-class ConfigError(ValueError):
-    """A bad configuration value; the message is one line naming the key."""
+def __getattr__(name: str):
+    # ``CONTROLLERS``: the controller names of bhr6p_jax.control.registry, looked up on first use,
+    # since importing the controllers starts JAX's backend, which reading a config must not do.
+    if name == "CONTROLLERS":
+        from bhr6p_jax.control.registry import NAMES
+
+        return NAMES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # The most worlds one rollout takes: 2**24.  A world's program is about 15 kB on a GPU, so one
@@ -37,10 +44,6 @@ MAX_SEED = 2**31 - 1
 # command line or a file, walks at the paper's speed unless gait.speed_kmh says otherwise.
 DEFAULT_SPEED_KMH = 4.09  # the largest seed a sweep or tuning file takes too
 
-# Every YAML file this package reads is a few kilobytes; a larger one is a wrong file, refused
-# by its size before it is read and parsed.
-MAX_FILE_BYTES = 4 << 20
-
 
 @dataclass(frozen=True)
 class RunSettings:
@@ -51,6 +54,8 @@ class RunSettings:
     terrain: str = "flat"
 
     def validate(self):
+        from bhr6p_jax.control.registry import NAMES as CONTROLLERS  # on use: see __getattr__
+
         if not (0.0 < self.seconds <= 600.0):
             raise ValueError(f"run.seconds: must be in (0, 600], got {self.seconds:g}")
         if not (1 <= self.batch <= MAX_BATCH):
@@ -147,53 +152,6 @@ SECTIONS = ("run", "gait", "engine", "controller", "randomize")
 # Engine settings that the program sets, never a file: a saved config leaves them out (the
 # randomization has its own section, which the runner copies into the engine's settings).
 ENGINE_NOT_IN_FILES = ("control_dt_s", "walk_start_s", "peak_window_s", "randomize")
-
-
-def read_text(path: str | Path, what: str = "config file") -> str:
-    """The text of a small UTF-8 file, or :class:`ConfigError` saying in one line why not.
-
-    The error names the file, never its contents (a wrong file may hold anything).
-    """
-    p = Path(path)
-    if p.is_dir():
-        raise ConfigError(f"{what} {p} is a folder, not a file")
-    if not p.is_file():
-        raise ConfigError(f"{what} not found: {p}" if not p.exists() else f"{what} {p} is not a regular file")
-    try:
-        size = p.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ConfigError(f"{what} {p} has {size / 2**20:.1f} MiB, more than a YAML file of "
-                              f"this kind ever needs ({MAX_FILE_BYTES >> 20} MiB at most)")
-        raw = p.read_bytes()
-    except OSError as err:
-        raise ConfigError(f"{what} {p} cannot be read ({err.strerror})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ConfigError(f"{what} {p} is not a text file (expected UTF-8 YAML)") from None
-    if "\x00" in text:
-        raise ConfigError(f"{what} {p} is not a text file (it holds NUL bytes)")
-    return text
-
-
-def load_yaml(path: str | Path, what: str = "config file") -> dict:
-    import yaml
-
-    p = Path(path)
-    text = read_text(p, what)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        line = getattr(getattr(err, "problem_mark", None), "line", None)
-        where = f" (line {line + 1})" if line is not None else ""
-        raise ConfigError(f"{p}: not valid YAML{where}") from None
-    except RecursionError:
-        raise ConfigError(f"{p}: nested too deeply to be a {what}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{p}: expected a mapping of sections at the top level")
-    return dict(data)
 
 
 def build(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> RunConfig:

@@ -152,30 +152,44 @@ def test_yaml_exponent_without_dot_is_a_number():
 
 
 def test_bad_cpu_threads_setting_is_one_line_and_exit_2():
-    import bhr6p_jax
+    from bhr6p_jax import runtime
 
-    env = {bhr6p_jax.CPU_THREADS_ENV: "two"}
-    with pytest.raises(SystemExit) as err:
-        bhr6p_jax._limit_cpu_threads(env)
-    assert err.value.code == 2
-    bhr6p_jax._limit_cpu_threads({})  # unset: nothing happens
+    env = {runtime.CPU_THREADS_ENV: "two"}
+    with pytest.raises(ValueError, match=runtime.CPU_THREADS_ENV) as err:
+        runtime.configure_process(env)
+    assert "\n" not in str(err.value) and env == {runtime.CPU_THREADS_ENV: "two"}  # nothing set
+    if hasattr(os, "sched_getaffinity"):
+        cpus = os.sched_getaffinity(0)
+        runtime.configure_process({})  # unset: the affinity stays
+        assert os.sched_getaffinity(0) == cpus
+    # the command line turns it into its one error line and exit code 2
+    res = subprocess.run([sys.executable, "-m", "bhr6p_jax.cli", "params"], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, runtime.CPU_THREADS_ENV: "two"})
+    assert res.returncode == 2 and res.stderr == f"error: {err.value}\n", res.stderr
 
 
 def test_cpu_scheduler_flag_is_added_once_and_never_over_the_users():
     import importlib.util
 
-    import bhr6p_jax
+    from bhr6p_jax import runtime
 
-    flag = bhr6p_jax.CPU_SCHEDULER_FLAG
+    flag = runtime.CPU_SCHEDULER_FLAG
     gpu = any(importlib.util.find_spec(p) for p in ("jax_cuda12_plugin", "jax_cuda13_plugin"))
     env = {"XLA_FLAGS": "--xla_dump_to=/dev/null"}
-    bhr6p_jax._cpu_xla_flags(env)
+    runtime.configure_process(env)
     assert env["XLA_FLAGS"] == ("--xla_dump_to=/dev/null" if gpu else f"--xla_dump_to=/dev/null {flag}")
-    bhr6p_jax._cpu_xla_flags(env)  # a second import adds nothing
+    runtime.configure_process(env)  # a second call adds nothing
     assert env["XLA_FLAGS"].count("concurrency_optimized") == (0 if gpu else 1)
     mine = {"XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=true"}
-    bhr6p_jax._cpu_xla_flags(mine)
+    runtime.configure_process(mine)
     assert mine["XLA_FLAGS"] == "--xla_cpu_enable_concurrency_optimized_scheduler=true"
     other = {"JAX_PLATFORMS": "cuda"}
-    bhr6p_jax._cpu_xla_flags(other)
+    runtime.configure_process(other)
     assert "XLA_FLAGS" not in other
+
+
+def test_importing_the_package_sets_nothing_process_wide():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    code = "import os, bhr6p_jax, jax; print(os.environ.get('XLA_FLAGS'), jax.config.jax_compilation_cache_dir)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 0 and res.stdout == "None None\n", (res.stdout, res.stderr[-2000:])

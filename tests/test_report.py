@@ -332,7 +332,7 @@ def test_envelope_puts_each_program_s_worlds_back_in_place(monkeypatch):
     res = envelope.run(sets, GaitConfig(speed_kmh=4.09), opts, show_progress=False)
     for r in res.rounds:
         controllers = np.array([sets[i].controller for i in r.set_idx])
-        assert r.metrics["which"].tolist() == [envelope._BRANCH[c] for c in controllers]
+        assert r.metrics["which"].tolist() == [envelope._branch(c) for c in controllers]
         assert r.metrics["stabilized"].tolist() == (controllers == "hierarchical").tolist()
         np.testing.assert_allclose(r.metrics["terrain"], r.hfield_data.mean(axis=1), rtol=1e-6)
     edges = {(row["set"], row["axis"]): row["edge"] for row in res.table}

@@ -105,8 +105,8 @@ def test_padding_repeats_the_last_world():
 
 
 def test_an_extrapolated_chunk_keeps_a_margin():
-    # The H100 case: a 2,182,932-world chunk planned from the 65536-world program needed 0.17 %
-    # more than its estimate; 1 % less fits.
+    # The H100 case of benchmarks/RESULTS.md: a chunk planned from the 65536-world program
+    # needed a little more than its estimate; 1 % less fits.
     assert sharding.less_margin(2_182_932, 1, sharding.EXTRAPOLATION_MARGIN) == 2_161_103
     assert sharding.less_margin(800, 4, 0.01) == 792  # whole worlds per device
     assert sharding.less_margin(2, 1, 0.01) == 2  # small batches keep every world
@@ -130,6 +130,8 @@ def test_largest_batch_and_budget():
 
 FOUR_DEVICES = r"""
 import json, sys
+from bhr6p_jax import runtime
+runtime.configure_process()  # before the controllers' import starts JAX's backends
 import numpy as np
 import jax
 from bhr6p_jax import config as config_lib, tune

@@ -199,6 +199,21 @@ def test_metrics_intervals_and_ranking():
     assert [r["candidate"] for r in ranked] == [1, 0]
 
 
+def test_wilson_interval_is_scipys_to_the_rounding_of_z():
+    from scipy import stats
+
+    from bhr6p_jax.reproduce import wilson_interval
+
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    for n in (1, 2, 5, 8, 32, 100, 4096):
+        for k in sorted({0, 1, n // 2, n - 1, n}):
+            ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+            lo, hi = wilson_interval(k, n)
+            # 1.96 against the exact 0.975 quantile moves the endpoints by less than 1e-5
+            assert lo == pytest.approx(ci.low, abs=1e-5) and hi == pytest.approx(ci.high, abs=1e-5)
+            assert 0.0 <= lo <= hi <= 1.0
+
+
 # -- running ---------------------------------------------------------------------------------
 
 

@@ -1,1 +1,1 @@
-"""Plots and reports; the only package that imports matplotlib."""
+"""Plots and reports; matplotlib comes through :mod:`bhr6p_jax.plotting`, which the tuner uses too."""

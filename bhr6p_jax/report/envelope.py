@@ -83,11 +83,17 @@ ROUGH = {"kind": "rough", "wavelength_m": [0.4, 0.8], "start_x_m": [0.5, 0.8], "
 LENGTH_MARGIN_M = 3.0
 """Heightfield length beyond the distance walked at the fastest speed."""
 
-CONTROLLERS = ("hierarchical", "paper", "spring_damper", "position")
 BRANCHES = ("hierarchy", "spring_damper", "position")
 """What :func:`select_controller` computes per world.  ``hierarchical`` and ``paper`` are the same
 controller (they differ by the engine's settings, hence by program), so they share a branch."""
-_BRANCH = {name: BRANCHES.index("hierarchy" if name in ("hierarchical", "paper") else name) for name in CONTROLLERS}
+
+
+def _branch(controller: str) -> int:
+    """The index in :data:`BRANCHES` of the branch that runs ``controller`` (a registry name)."""
+    # The registry is imported here, not with the module: importing the controllers starts JAX.
+    from bhr6p_jax.control import registry
+
+    return BRANCHES.index("hierarchy" if controller in registry.HIERARCHY_NAMES else controller)
 
 
 @dataclass(frozen=True)
@@ -97,17 +103,17 @@ class Options:
     levels: int = 4
     worlds: int = 1
     rounds: int = 2
-    # Long enough to walk several steps onto a slope: on uphill plates the falls come 2-4 s
-    # after the first landing on them, which a 3 s walk never reached.
+    # Long enough to walk several steps onto a slope: on uphill plates the falls come seconds
+    # after the first landing on them, later than a 3 s walk reached (benchmarks/RESULTS.md).
     seconds: float = 8.0
     seed: int = 0
-    # Worlds per compiled batch (one program per engine setting for every chunk and round).  On a
-    # 2-core CPU one batch of 160 worlds of this program never finished (XLA's runtime threads all
-    # waiting); chunks of 40 and 80 ran.
+    # Worlds per compiled batch (one program per engine setting for every chunk and round).
+    # Small chunks, because on a machine with few cores XLA's CPU runtime stalled for good at some
+    # large batches of this program, its threads all waiting (benchmarks/RESULTS.md).
     chunk_worlds: int = 40
 
     def validate(self):
-        from bhr6p_jax.config import ConfigError
+        from bhr6p_jax.errors import ConfigError
 
         for name, lo, hi in (("levels", 2, 64), ("worlds", 1, 1024), ("rounds", 1, 10), ("chunk_worlds", 1, 4096)):
             v = getattr(self, name)
@@ -119,8 +125,8 @@ class Options:
 
 @dataclass(frozen=True)
 class ParamSet:
-    """A labelled controller (one of :data:`CONTROLLERS`) with its parameter overrides (dotted
-    names; ``hierarchical`` and ``paper`` only)."""
+    """A labelled controller (one of :data:`bhr6p_jax.control.registry.NAMES`) with its parameter
+    overrides (dotted names; ``hierarchical`` and ``paper`` only)."""
 
     label: str
     controller: str
@@ -225,7 +231,7 @@ def _set_params(s: ParamSet):
     import jax
 
     to_np = lambda t: jax.tree.map(lambda x: np.asarray(x, np.float32), t)
-    return SelectParams(np.int32(_BRANCH[s.controller]), to_np(hier_p), to_np(sd_p))
+    return SelectParams(np.int32(_branch(s.controller)), to_np(hier_p), to_np(sd_p))
 
 
 # -- the terrain of the envelope --------------------------------------------------------------
@@ -233,8 +239,8 @@ def _set_params(s: ParamSet):
 HFIELD_RESOLUTION_M = 0.02
 """Grid of the envelope's heightfield: a stair's riser is one cell wide (a steep face)."""
 HFIELD_WIDTH_M = 4.0
-"""Width across the walk: without the heading hold the blind walk's heading drifts, by up to about
-1.2 m sideways in 10 s on flat ground, so a 2 m width let 8 s walks step off its side."""
+"""Width across the walk: without the heading hold the blind walk's heading drifts, and on a 2 m
+width 8 s walks could step off its side (``benchmarks/RESULTS.md``)."""
 HFIELD_BACK_M = 1.0
 """The heightfield starts this far behind x = 0 (the robot starts on its flat part)."""
 HFIELD_BASE_M = 0.1

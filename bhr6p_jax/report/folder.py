@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax.errors import ConfigError
 
 KINDS = ("rollout", "sweep", "tune", "reproduce")
 SWEEP_REQUIRED = ("candidate", "fall_rate", "diverged", "impact_peak_bw_p95", "score", "feasible")

@@ -34,22 +34,6 @@ class Options:
     randomize: tuple = ()
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.bool_, bool)):
-        return bool(v)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    return v
-
-
 class _Report:
     def __init__(self, f: folder_lib.Folder, out: Path, opts: Options, show: bool):
         self.f, self.out, self.opts, self.show = f, out, opts, show
@@ -475,10 +459,10 @@ class _Report:
         return tr, w, {"typical": typical, "worst": worst}, describe, model_for
 
     def write(self) -> dict:
-        from bhr6p_jax._io import atomic_write
+        from bhr6p_jax._io import atomic_write, jsonable
 
         atomic_write(self.out, self.page.render().encode())
-        data = _jsonable(self.data)
+        data = jsonable(self.data)
         atomic_write(self.out.with_suffix(".json"), json.dumps(data, indent=2).encode())
         return data
 

@@ -7,18 +7,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from bhr6p_jax.plotting import pyplot as _plt
+
 DPI = 100
 SET_STYLES = ("-o", "--s", "-.^", ":v", "-D", "--x")
 SET_OFFSET = 0.015
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _save(fig, path: Path):

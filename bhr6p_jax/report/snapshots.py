@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax.errors import ConfigError
 
 WIDTH, HEIGHT = 400, 300
 FRAMES = 5

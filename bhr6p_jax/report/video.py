@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax.errors import ConfigError
 
 FPS = 25.0
 WIDTH, HEIGHT = 480, 360

@@ -40,7 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bhr6p_jax.config import ConfigError, load_yaml
+from bhr6p_jax._io import load_yaml
+from bhr6p_jax.errors import ConfigError
 from bhr6p_jax.terrain.spec import Range, coerce_field, drawn, is_file_name, static
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "randomize"

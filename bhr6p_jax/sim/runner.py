@@ -25,7 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bhr6p_jax import progress
-from bhr6p_jax.config import ENGINE_NOT_IN_FILES, ConfigError, RunConfig
+from bhr6p_jax.config import ENGINE_NOT_IN_FILES, RunConfig
+from bhr6p_jax.errors import ConfigError
 from bhr6p_jax.sim import engine, sharding
 
 DEFAULT_TRACE_EVERY = 5  # 20 ms between trace samples at the 4 ms control period
@@ -63,8 +64,6 @@ def controller_and_params(name: str, overrides: dict[str, Any]):
     """The controller named ``name``, its parameters (with dotted overrides), its info function."""
     from bhr6p_jax.control import params as params_lib
     from bhr6p_jax.control import registry
-
-    from bhr6p_jax.config import ConfigError
 
     controller, params, info_fn = registry.make(name)
     if overrides:
@@ -347,16 +346,6 @@ def format_summary(s: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _json_ready(v):
-    """Nested lists for JSON, with non-finite numbers (a fall time of inf) as null."""
-    v = np.asarray(v)
-    if v.ndim:
-        return [_json_ready(x) for x in v]
-    if v.dtype.kind == "f":
-        return float(v) if np.isfinite(v) else None
-    return v.item()
-
-
 def is_rollout_folder(path: Path) -> bool:
     """Whether ``path`` holds what :func:`save` writes (its ``result.json`` says so)."""
     try:
@@ -381,10 +370,12 @@ def save(result: Result, summary: dict, cfg: RunConfig, out: Path):
 
     import yaml
 
-    from bhr6p_jax._io import write_folder
+    from bhr6p_jax._io import jsonable, write_folder
 
-    metrics = {k: _json_ready(v) for k, v in result.metrics.items()}
-    metrics.update({f"terrain.{k}": _json_ready(v) for k, v in result.terrain.items()})
+    # Nested lists, a non-finite number (the fall time of a world that never fell: inf) as null;
+    # np.asarray first, so that a JAX array or a plain number takes the same path as NumPy's.
+    metrics = {k: jsonable(np.asarray(v)) for k, v in result.metrics.items()}
+    metrics.update({f"terrain.{k}": jsonable(np.asarray(v)) for k, v in result.terrain.items()})
     resolved = {
         "run": dataclasses.asdict(cfg.run),
         "gait": dataclasses.asdict(cfg.gait),

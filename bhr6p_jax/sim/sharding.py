@@ -27,15 +27,15 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax.errors import ConfigError
 
 WORLD_AXIS = "worlds"
 # Share of a device's memory one rollout program may plan for; the rest is headroom for the
 # runtime, fragmentation, the arrays kept between chunks, the buffers XLA's GPU autotuner
-# allocates beside the placed arguments while compiling, and other processes on the card.  On
-# one shared H200 a program planned at 78 % of the allocator's limit compiled but could not get
-# its 78.5 GiB of temporaries (benchmarks/RESULTS.md); chunks of half the memory are still
-# millions of worlds, past where throughput stops growing.
+# allocates beside the placed arguments while compiling, and other processes on the card.  A
+# program planned much closer to the allocator's limit can compile and then fail to get its
+# temporaries on a shared card (benchmarks/RESULTS.md); chunks of half the memory still hold far
+# more worlds than it takes for throughput to stop growing.
 MEMORY_FRACTION = 0.5
 # Batches above this many worlds per device are not compiled whole to learn their memory: a
 # program of this size is compiled first and its bytes per world extrapolated (compiling a
@@ -43,9 +43,10 @@ MEMORY_FRACTION = 0.5
 # program's own sizes).
 PROBE_WORLDS_PER_DEVICE = 65536
 # A chunk planned from that extrapolation is made this much smaller than the estimate allows.
-# On one H100 the 2,182,932-world chunk planned from the 65536-world program needed 0.17 % more
-# than its estimate, went over the budget by that, and was compiled a second time one size
-# smaller (93 s); a margin of 1 % costs at most 1 % more chunks and no compile.
+# The memory per world of a compiled program is not quite constant in its batch, so the
+# extrapolated estimate can fall a little short of what the chunk's own program then needs; a
+# chunk over the budget is then compiled a second time, one size smaller (benchmarks/RESULTS.md).
+# A margin of 1 % costs at most 1 % more chunks and no compile.
 EXTRAPOLATION_MARGIN = 0.01
 BUDGET_ENV = "BHR6P_MEMORY_BUDGET_BYTES"
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "terrain"
 """Where named terrain configs live: ``configs/terrain/NAME.yaml`` in the repository."""
@@ -389,7 +389,7 @@ def load_spec(name_or_path: str | Path) -> TerrainSpec:
     """
     import yaml
 
-    from bhr6p_jax.config import read_text
+    from bhr6p_jax._io import read_text
 
     text = str(name_or_path)
     if is_file_name(name_or_path):

@@ -38,16 +38,16 @@ vectors are sorted after the map (their per-element BOUNDS boxes already keep th
 ``while_loop``, which forward mode differentiates).  Its memory does not grow with the horizon.
 ``mode: reverse`` uses ``jax.grad`` with ``jax.checkpoint`` on each control step; reverse mode
 cannot pass MJX's solver ``while_loop``, so it runs the solver with one iteration, a slightly
-different simulation whose loss is only piecewise smooth in the gains (measured: jumps of up to
-a quarter of the soft impact peak within 5 % of a spring constant, where two iterations are
-smooth), so its gradients are noisier.  Either way ``window_steps`` truncates
+different simulation whose loss is only piecewise smooth in the gains (a scan of one spring
+constant jumps between neighbouring points where two iterations change smoothly:
+``benchmarks/RESULTS.md``), so its gradients are noisier.  Either way ``window_steps`` truncates
 backpropagation: the carried state's derivative is cut between windows of that many control
 steps (the controller gains keep their direct path).  A world whose gradient is not finite is
 dropped from that update and counted.  Through seconds of contact a few worlds' gradients are
-orders of magnitude larger than the rest (measured: one world of 8 at 70x the median norm over
-6 s), and they would set the mean's direction alone; ``world_clip: c`` scales every world's
-gradient down to at most ``c`` times the median norm of that iteration's worlds before the mean
-(those worlds keep their direction and are counted as clipped).
+far larger than the rest (``benchmarks/RESULTS.md``), and they would set the mean's direction
+alone; ``world_clip: c`` scales every world's gradient down to at most ``c`` times the median
+norm of that iteration's worlds before the mean (those worlds keep their direction and are
+counted as clipped).
 
 **Validation.**  Before the first and after the last iteration, the true metrics on the held-out
 worlds; and, with ``random_search``, the same number of simulated physics steps (primal
@@ -77,8 +77,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from bhr6p_jax._io import atomic_write
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax._io import atomic_write, jsonable
+from bhr6p_jax.errors import ConfigError
 from bhr6p_jax.tune import sweep as sweep_lib
 
 KEYS = (
@@ -513,6 +513,9 @@ def reduce_worlds(loss_w: np.ndarray, jac: np.ndarray, world_clip: float = 0.0,
 # -- true metrics ----------------------------------------------------------------------------
 
 
+# Both bootstraps are written out rather than taken from scipy.stats.bootstrap (whose percentile
+# method draws the same today): their intervals are part of summary.json, which must not change
+# with scipy's version.
 def _bootstrap_p95_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float]:
     if x.size < 2:
         return (math.nan, math.nan)
@@ -678,8 +681,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     import optax
     import yaml
 
-    from bhr6p_jax import progress
-    from bhr6p_jax.report import figures
+    from bhr6p_jax import plotting, progress
     from bhr6p_jax.sim import runner
 
     t_start = time.perf_counter()
@@ -847,7 +849,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     note = (f"# Tuned by gradient ({tune.gradient.mode} mode, {tune.iterations} iterations); "
             f"`bhr6p rollout --config tuned.yaml` replays it on the held-out worlds.\n")
     atomic_write(cfg_path, (note + yaml.safe_dump(tuned_config(tune, leaves), sort_keys=False)).encode())
-    figures.learning_curve(out / CURVE_CSV, out / "learning_curve.png")
+    plotting.learning_curve(out / CURVE_CSV, out / "learning_curve.png")
     result = TuneResult(
         heldout_before=before, heldout_after=after, random_search=rs_result, impact_p95_change_bw=change,
         iterations=tune.iterations, config=cfg_path, curve=out / CURVE_CSV, wall_s=time.perf_counter() - t_start,
@@ -908,16 +910,8 @@ def _cmaes_search(tune: Tune, heldout: "_Evaluator", show_progress: bool) -> dic
     return result
 
 
-def _clean(v):
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
-
-
 def summary(r: TuneResult) -> dict:
-    return _clean({
+    return jsonable({
         "heldout_before": r.heldout_before,
         "heldout_after": r.heldout_after,
         "random_search": r.random_search,

@@ -71,7 +71,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from bhr6p_jax._io import atomic_write
-from bhr6p_jax.config import ConfigError
+from bhr6p_jax.errors import ConfigError
 
 METHODS = ("grid", "random", "sobol", "lhs")
 SCALES = ("log", "linear")
@@ -84,8 +84,9 @@ SORTED_PREFIX = "fuzzy."  # leaves whose elements are ordered breakpoints
 RESULTS_CSV = "results.csv"
 TOP_N = 5
 Z_95 = 1.96
-# Live buffers per world, in copies of one ``mjx.Data``: XLA's memory analysis of a compiled
-# flat-ground rollout on CPU gives about 2; the margin is for other backends' temporaries.
+# Live buffers per world, in copies of one ``mjx.Data``: twice what XLA's memory analysis of a
+# compiled flat-ground rollout on CPU reports (benchmarks/RESULTS.md), the margin for other
+# backends' temporaries.
 STATE_COPIES = 4
 
 MEAN_METRICS = ("impact_peak_n", "speed_kmh", "zmp_rms_m", "force_rms_n")
@@ -381,7 +382,7 @@ def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None =
         closest names), reversed bounds, bounds outside BOUNDS, an unknown method, a bad value.
     """
     from bhr6p_jax import terrain as terrain_lib
-    from bhr6p_jax.config import CONTROLLERS
+    from bhr6p_jax.control.registry import NAMES as CONTROLLERS
     from bhr6p_jax.sim import runner
 
     if not isinstance(data, Mapping):
