@@ -30,7 +30,9 @@ SAG_RATIO_RANGE = (1.8, 2.8)
 IMU_ANGLE_TOL_RAD = 2e-4  # float32 arccos of a dot product near 1
 ENCODER_TOL_RAD = 1e-3
 NOISE_STD_REL = 0.2
-PUSH_SPEED_REL = 0.15
+# The share of a push's impulse / mass that the standing robot's centre of mass keeps: at most
+# all of it (the ground can only hold the feet back) and, on the nominal floor, most of it.
+PUSH_SHARE_MIN, PUSH_SHARE_MAX = 0.5, 1.02
 
 
 def test_presets_load_and_write_back():
@@ -227,16 +229,21 @@ def test_an_imu_bias_tilts_the_attitude_it_reports(effects):
     np.testing.assert_allclose(2.0 * np.arccos(np.clip(dot, -1.0, 1.0)), 0.01, atol=IMU_ANGLE_TOL_RAD)
 
 
-def test_a_push_gives_the_trunk_its_impulse(effects):
+def test_a_push_gives_the_robot_its_impulse(effects):
+    """The push's impulse is force x duration, and the robot's centre of mass gains a share of
+    impulse / mass: on the nominal floor the standing feet hold, so the ground takes back part of
+    it and can add none (the unpushed twin, world 0, subtracts the stance's own sway).  The
+    slippery world's contacts chatter under the sliding feet (kilonewton spikes), so its speed is
+    not a reference; its slide is, below."""
     tr, dt = effects
     impulse = tr["push_force_n"][10, :, 0].sum() * dt
     assert impulse == pytest.approx(500.0 * 0.02, rel=1e-5)
     t = tr["time_s"][0]
-    for w in (10, 11):
-        v = np.diff(tr["pelvis_pos_m"][w, :, 0]) / dt
-        end = np.searchsorted(t, 0.22)  # the push's end: the trunk moves at impulse / mass
-        assert v[end] == pytest.approx(impulse / rc.TOTAL_MASS_KG, rel=PUSH_SPEED_REL)
-        assert abs(v[end - 10]) < 0.03  # and stood still before it
+    before, after = np.searchsorted(t, 0.19), np.searchsorted(t, 0.25)  # the push: 0.2-0.22 s
+    v = {w: np.gradient(tr["com_pos_m"][w, :, 0], dt) for w in (0, 11)}
+    assert abs(v[11][before]) < 0.03  # it stood still before the push
+    gain = (v[11][after] - v[11][before]) - (v[0][after] - v[0][before])
+    assert PUSH_SHARE_MIN * impulse / rc.TOTAL_MASS_KG < gain < PUSH_SHARE_MAX * impulse / rc.TOTAL_MASS_KG
     # on the slippery floor the feet slide; on the nominal one they hold (until the first step)
     feet = tr["ankle_pos_m"][..., 0]
     standing = (t > 0.19) & (t < 0.55)

@@ -373,6 +373,9 @@ def make_rollout(
                     "time_s": plan_t.time_s,
                     "pelvis_pos_m": pelvis_pos,
                     "pelvis_quat": pelvis_quat,
+                    # the robot's centre of mass (of the step's start): what a push or the
+                    # ground's force moves, where the pelvis also turns
+                    "com_pos_m": d.subtree_com[rc.PELVIS_BODY_ID],
                     "ankle_pos_m": jnp.stack([d.site_xpos[s] for s in rc.FT_SITE_IDS]),
                     "zmp_m": zmp,
                     "zmp_ref_m": plan_t.zmp_ref_m,
