@@ -5,9 +5,10 @@
 * ``fig10``: swing foot landing on a stair at speed (4.09 km/h; a 3.5-4.5 cm stair whose edge is
   drawn per world in 0.62-0.78 m, so the third footstep, the first at full length after the
   ramp-up, lands wholly on it while its toe may meet the edge during the swing; a 1.8 m top, whose
-  down edge also lies between two footfalls): peak vertical foot force over the landing on the
-  stair (:func:`stair_landing_window_s`; the whole course's peak beside it), with the hierarchical controller against the single spring-damper admittance (the
-  paper: -53.6 %, and the spring-damper robot falls) and pure position control.
+  down edge also lies between two footfalls): the landing foot's peak vertical force over its
+  landing on the stair (:func:`stair_landing_window_s`; either foot's and the whole course's
+  peaks beside it), with the hierarchical controller against the single spring-damper
+  admittance (the paper: -53.6 %, and the spring-damper robot falls) and pure position control.
 * ``fig12``: standing on a platform that pitches at 5.73 deg/s, toe-up in half the worlds and
   toe-down in the other half: the tilt at which the robot falls, each direction (the paper
   survives -12.5 ... +8.3 deg).
@@ -147,7 +148,7 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
     terrain = _write_terrain(out_dir, "fig10", FIG10_TERRAIN)
     common = dict(terrain=terrain, batch=batch, seconds=min(base.run.seconds, 5.0))
     gait = dataclasses.replace(base.gait, speed_kmh=4.09)
-    *window, _ = stair_landing_window_s(gait, common["seconds"], max(FIG10_TERRAIN["start_x_m"]))
+    *window, leg = stair_landing_window_s(gait, common["seconds"], max(FIG10_TERRAIN["start_x_m"]))
     cfg = dataclasses.replace(_cfg(base, **common), gait=gait,
                               engine=dataclasses.replace(base.engine, peak_window_s=tuple(window)))
     cfg = runner.with_trace_every(cfg, runner.DEFAULT_TRACE_EVERY)
@@ -155,18 +156,24 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
     for name in ("hierarchical", "paper", "spring_damper", "position"):
         res, summ = _run(_cfg(cfg, controller=name), show_progress)
         out[name] = (res, summ)
-    # The paper's Fig. 10 is the landing on the stair: the largest contact force of either foot
-    # within the landing's window.  The whole course's peak (the step down included, which the
-    # paper's test has not) is reported beside it.
-    peak = {k: float(np.median(np.max(v[0].metrics["window_peak_fz_n"], axis=-1))) for k, v in out.items()}
+    # The paper's Fig. 10 is the landing on the stair, "the controlled leg" (the swing leg's
+    # Holding control) against the spring-damper's: the largest contact force of the landing foot
+    # within the landing's window.  The standing foot's peak in that window is that of the swing
+    # it carries (at least the robot's weight), which no swing-leg control can lower; it is
+    # reported beside it, as the largest of either foot, with the whole course's peak (the step
+    # down included, which the paper's test has not).
+    peak = {k: float(np.median(v[0].metrics["window_peak_fz_n"][..., leg])) for k, v in out.items()}
+    either_peak = {k: float(np.median(np.max(v[0].metrics["window_peak_fz_n"], axis=-1)))
+                   for k, v in out.items()}
     course_peak = {k: float(np.median(v[0].metrics["impact_peak_n"])) for k, v in out.items()}
     falls = {k: float(v[1]["fall_rate"]) for k, v in out.items()}
     reduction = {k: 100.0 * (1.0 - peak[k] / peak["spring_damper"]) for k in ("hierarchical", "paper")}
     reached = reduction["hierarchical"] >= 50.0 and falls["hierarchical"] == 0.0
 
     def text(k):
-        return (f"{-reduction[k]:+.1f} % (median landing peak {peak[k]:.0f} N vs "
-                f"{peak['spring_damper']:.0f} N; whole course {course_peak[k]:.0f} vs "
+        return (f"{-reduction[k]:+.1f} % (median landing foot's peak {peak[k]:.0f} N vs "
+                f"{peak['spring_damper']:.0f} N; either foot {either_peak[k]:.0f} vs "
+                f"{either_peak['spring_damper']:.0f} N; whole course {course_peak[k]:.0f} vs "
                 f"{course_peak['spring_damper']:.0f} N); falls {falls[k]:.0%}")
 
     return {
@@ -177,7 +184,8 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
         f"falls {falls['position']:.0%}",
         "unit": "% of peak vertical foot force",
         "reached": bool(reached),
-        "values": {"peak_median_n": peak, "course_peak_median_n": course_peak, "peak_window_s": list(window),
+        "values": {"peak_median_n": peak, "either_foot_peak_median_n": either_peak,
+                   "course_peak_median_n": course_peak, "peak_window_s": list(window), "landing_leg": leg,
                    "fall_rate": falls, "reduction_pct": reduction["hierarchical"],
                    "paper_reduction_pct": reduction["paper"]},
         "results": {k: v[0] for k, v in out.items()},
