@@ -5,9 +5,9 @@
 * ``fig10``: swing foot landing on a stair at speed (4.09 km/h; a 3.5-4.5 cm stair whose edge is
   drawn per world in 0.62-0.78 m, so the third footstep, the first at full length after the
   ramp-up, lands wholly on it while its toe may meet the edge during the swing; a 1.8 m top, whose
-  down edge also lies between two footfalls): the landing foot's peak vertical force over its
-  landing on the stair (:func:`stair_landing_window_s`; either foot's and the whole course's
-  peaks beside it), with the hierarchical controller against the single spring-damper
+  down edge also lies between two footfalls): peak vertical foot force over the landing on the
+  stair (:func:`stair_landing_window_s`; the landing foot's own and the whole course's peaks
+  beside it), with the hierarchical controller against the single spring-damper
   admittance (the paper: -53.6 %, and the spring-damper robot falls) and pure position control.
 * ``fig12``: standing on a platform that pitches at 5.73 deg/s, toe-up in half the worlds and
   toe-down in the other half: the tilt at which the robot falls, each direction (the paper
@@ -156,24 +156,23 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
     for name in ("hierarchical", "paper", "spring_damper", "position"):
         res, summ = _run(_cfg(cfg, controller=name), show_progress)
         out[name] = (res, summ)
-    # The paper's Fig. 10 is the landing on the stair, "the controlled leg" (the swing leg's
-    # Holding control) against the spring-damper's: the largest contact force of the landing foot
-    # within the landing's window.  The standing foot's peak in that window is that of the swing
-    # it carries (at least the robot's weight), which no swing-leg control can lower; it is
-    # reported beside it, as the largest of either foot, with the whole course's peak (the step
-    # down included, which the paper's test has not).
-    peak = {k: float(np.median(v[0].metrics["window_peak_fz_n"][..., leg])) for k, v in out.items()}
-    either_peak = {k: float(np.median(np.max(v[0].metrics["window_peak_fz_n"], axis=-1)))
-                   for k, v in out.items()}
+    # The paper's Fig. 10 is the landing on the stair: the largest contact force of either foot
+    # within the landing's window (SPEC: the peak vertical foot force, both controllers).  The
+    # landing foot's own peak is reported beside it: the paper's text speaks of "the controlled
+    # leg", but the spring-damper's landing foot here stays below the robot's weight as it
+    # stumbles on its standing foot, so that peak alone would reward the stumble.  The whole
+    # course's peak (the step down included, which the paper's test has not) is reported too.
+    peak = {k: float(np.median(np.max(v[0].metrics["window_peak_fz_n"], axis=-1))) for k, v in out.items()}
+    landing_peak = {k: float(np.median(v[0].metrics["window_peak_fz_n"][..., leg])) for k, v in out.items()}
     course_peak = {k: float(np.median(v[0].metrics["impact_peak_n"])) for k, v in out.items()}
     falls = {k: float(v[1]["fall_rate"]) for k, v in out.items()}
     reduction = {k: 100.0 * (1.0 - peak[k] / peak["spring_damper"]) for k in ("hierarchical", "paper")}
     reached = reduction["hierarchical"] >= 50.0 and falls["hierarchical"] == 0.0
 
     def text(k):
-        return (f"{-reduction[k]:+.1f} % (median landing foot's peak {peak[k]:.0f} N vs "
-                f"{peak['spring_damper']:.0f} N; either foot {either_peak[k]:.0f} vs "
-                f"{either_peak['spring_damper']:.0f} N; whole course {course_peak[k]:.0f} vs "
+        return (f"{-reduction[k]:+.1f} % (median landing peak {peak[k]:.0f} N vs "
+                f"{peak['spring_damper']:.0f} N; the landing foot's {landing_peak[k]:.0f} vs "
+                f"{landing_peak['spring_damper']:.0f} N; whole course {course_peak[k]:.0f} vs "
                 f"{course_peak['spring_damper']:.0f} N); falls {falls[k]:.0%}")
 
     return {
@@ -184,7 +183,7 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
         f"falls {falls['position']:.0%}",
         "unit": "% of peak vertical foot force",
         "reached": bool(reached),
-        "values": {"peak_median_n": peak, "either_foot_peak_median_n": either_peak,
+        "values": {"peak_median_n": peak, "landing_foot_peak_median_n": landing_peak,
                    "course_peak_median_n": course_peak, "peak_window_s": list(window), "landing_leg": leg,
                    "fall_rate": falls, "reduction_pct": reduction["hierarchical"],
                    "paper_reduction_pct": reduction["paper"]},

@@ -174,16 +174,15 @@ def test_reproduce_reports_the_paper_controller_beside_hierarchical(tmp_path, mo
     runs = []
     peak = {"hierarchical": 500.0, "paper": 600.0, "spring_damper": 1000.0, "position": 1500.0}
     base = config_lib.build({"controller": {"holding.z.k1": 2.0e6}}, {"run.batch": 4})
-    # Fig. 10 counts the landing foot; the standing foot's peak (the same in every controller
-    # here) must not enter the reduction.
+    # Fig. 10's landing foot: its own peak is reported beside the largest of either foot's.
     *_, landing = reproduce.stair_landing_window_s(dataclasses.replace(base.gait, speed_kmh=4.09),
                                                    min(base.run.seconds, 5.0), max(reproduce.FIG10_TERRAIN["start_x_m"]))
 
     def fake_run(cfg, show_progress):
         name, n = cfg.run.controller, cfg.run.batch
         runs.append((name, dict(cfg.controller)))
-        window = np.full((n, 2), 3000.0)
-        window[:, landing] = peak[name]
+        window = np.full((n, 2), peak[name])
+        window[:, landing] = 0.5 * peak[name]
         res = SimpleNamespace(metrics={"impact_peak_n": np.full(n, 2.0 * peak[name]),
                                        "window_peak_fz_n": window, "fall_time_s": np.full(n, np.inf)},
                               terrain={"sign": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)})
@@ -200,7 +199,7 @@ def test_reproduce_reports_the_paper_controller_beside_hierarchical(tmp_path, mo
     assert all(r["paper_controller"] for r in rows)
     assert results["fig10"]["values"]["paper_reduction_pct"] == pytest.approx(40.0)
     assert "-40.0 %" in results["fig10"]["paper_controller"]
-    assert results["fig10"]["values"]["either_foot_peak_median_n"]["hierarchical"] == 3000.0
+    assert results["fig10"]["values"]["landing_foot_peak_median_n"]["hierarchical"] == 250.0
     assert results["table2"]["values"]["paper_fall_rate"] == 0.25 and results["table2"]["reached"]
     assert "paper_toe_up_deg" in results["fig12"]["values"]
     assert reproduce.format_table(results).splitlines()[0].split() == list(reproduce.COLUMNS)
