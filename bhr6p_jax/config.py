@@ -66,7 +66,7 @@ class RunSettings:
             raise ValueError(f"run.controller: must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
 
 
-def _yaml11_number(value):
+def yaml11_number(value):
     """PyYAML (YAML 1.1) reads ``1e-6`` (no dot) as a string; take it as the number it is."""
     if isinstance(value, str):
         try:
@@ -78,7 +78,7 @@ def _yaml11_number(value):
 
 def _coerce(value: Any, typ: Any, key: str):
     if typ is float:
-        value = _yaml11_number(value)
+        value = yaml11_number(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
         value = float(value)
@@ -212,9 +212,9 @@ def check_controller_overrides(ctrl: Mapping[str, Any]) -> dict[str, Any]:
         lo, hi, _ = BOUNDS[name]
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         if isinstance(value, (list, tuple)):
-            value = [_yaml11_number(v) for v in value]
+            value = [yaml11_number(v) for v in value]
         else:
-            value = _yaml11_number(value)
+            value = yaml11_number(value)
         # NumPy takes true as 1.0: a boolean is a mistake here, as it is for every number
         if isinstance(value, bool) or (isinstance(value, list) and any(isinstance(v, bool) for v in value)):
             raise ConfigError(f"{key}: expected a number or a list of numbers, got {value!r}")
