@@ -197,8 +197,8 @@ def _cmd_rollout(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from bhr6p_jax import config as config_lib
-    from bhr6p_jax import reproduce
     from bhr6p_jax._io import atomic_write, check_folder
+    from bhr6p_jax.experiments import reproduce
     from bhr6p_jax.report import figures
 
     overrides = {"run.batch": args.batch}
@@ -342,10 +342,12 @@ def _cmd_tune(args) -> int:
 
 def _cmd_report(args) -> int:
     import dataclasses
+    import functools
 
     from bhr6p_jax._io import check_folder
     from bhr6p_jax.errors import ConfigError
-    from bhr6p_jax.report import envelope, make
+    from bhr6p_jax.experiments import envelope
+    from bhr6p_jax.report import make
 
     if args.out is not None:
         if args.out.is_dir():
@@ -358,8 +360,12 @@ def _cmd_report(args) -> int:
     presets = tuple(randomize.load(r) for r in args.randomize)
     if presets and args.no_envelope:
         raise ConfigError("--randomize: adds lines to the envelope, which --no-envelope skips")
-    opts = make.Options(envelope=not args.no_envelope, snapshots=not args.no_snapshots, search=search,
-                        randomize=presets)
+    search.validate()  # before the folder is read
+    # The report runs no simulation: it calls this runner of experiments/ for the envelope and
+    # draws what it returns.
+    run_envelope = None if args.no_envelope else functools.partial(envelope.for_folder, options=search,
+                                                                   presets=presets)
+    opts = make.Options(run_envelope=run_envelope, snapshots=not args.no_snapshots)
     data = make.build(args.results, args.out, opts, show_progress=not args.quiet)
     if args.json:
         print(json.dumps(data))

@@ -25,7 +25,8 @@ import pytest
 import yaml
 
 from bhr6p_jax import cli
-from bhr6p_jax.report import analysis, envelope
+from bhr6p_jax.experiments import envelope
+from bhr6p_jax.report import analysis
 
 ENVELOPE = ["--envelope-levels", "2", "--envelope-worlds", "1", "--envelope-rounds", "1", "--envelope-seconds", "1"]
 SWEEP = {  # tests/test_sweep.py's TINY sweep
@@ -169,7 +170,7 @@ def test_reproduce_reports_the_paper_controller_beside_hierarchical(tmp_path, mo
     from types import SimpleNamespace
 
     from bhr6p_jax import config as config_lib
-    from bhr6p_jax import reproduce
+    from bhr6p_jax.experiments import reproduce
 
     runs = []
     peak = {"hierarchical": 500.0, "paper": 600.0, "spring_damper": 1000.0, "position": 1500.0}
@@ -285,7 +286,7 @@ def test_envelope_sets_and_their_engine_programs():
     assert [s.label for s in envelope.parameter_sets("tuned", "paper", {})] == [
         "tuned = paper", "spring_damper", "position"]
     assert len(envelope.parameter_sets("tuned", "hierarchical", {})) == 4
-    assert [int(envelope._set_params(s).which) for s in sets] == [0, 0, 1, 2]
+    assert [int(envelope.select_params(s).which) for s in sets] == [0, 0, 1, 2]
 
     ecfg = engine.EngineConfig(heading=heading.HeadingConfig(gain_per_s=3.0))
     programs, per_set = envelope.engine_programs(sets, ecfg)
@@ -312,7 +313,7 @@ def test_envelope_puts_each_program_s_worlds_back_in_place(monkeypatch):
     import jax.numpy as jnp
 
     from bhr6p_jax.planning import GaitConfig
-    from bhr6p_jax.sim import engine
+    from bhr6p_jax.sim import batch, engine
 
     class Out(NamedTuple):
         fallen: jnp.ndarray
@@ -333,13 +334,15 @@ def test_envelope_puts_each_program_s_worlds_back_in_place(monkeypatch):
         return rollout
 
     monkeypatch.setattr(engine, "make_rollout", fake_rollout)
-    monkeypatch.setattr(envelope, "_COMPILED", {})  # no stand-in program for later envelopes
+    # The stand-in programs bypass the shared cache of compiled programs: none is taken from it,
+    # and none is left in it for later envelopes.
+    monkeypatch.setattr(batch, "cached", lambda key, build: build())
     sets = envelope.parameter_sets("best (sweep)", "hierarchical", {"holding.z.k1": 2.0e6})
     opts = envelope.Options(levels=2, worlds=1, rounds=2, seconds=0.5, chunk_worlds=3)
     res = envelope.run(sets, GaitConfig(speed_kmh=4.09), opts, show_progress=False)
     for r in res.rounds:
         controllers = np.array([sets[i].controller for i in r.set_idx])
-        assert r.metrics["which"].tolist() == [envelope._branch(c) for c in controllers]
+        assert r.metrics["which"].tolist() == [envelope.branch(c) for c in controllers]
         assert r.metrics["stabilized"].tolist() == (controllers == "hierarchical").tolist()
         np.testing.assert_allclose(r.metrics["terrain"], r.hfield_data.mean(axis=1), rtol=1e-6)
     edges = {(row["set"], row["axis"]): row["edge"] for row in res.table}

@@ -57,7 +57,7 @@ def test_named_configs_load(name):
 
 
 def test_paper_values_in_configs():
-    from bhr6p_jax import reproduce
+    from bhr6p_jax.experiments import reproduce
 
     assert terrain.load_spec("fig10") == terrain.parse_spec(reproduce.FIG10_TERRAIN)
     fig10, step_up = terrain.load_spec("fig10").params, terrain.load_spec("step_up").params

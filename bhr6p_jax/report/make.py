@@ -3,10 +3,14 @@
 The page and the JSON carry the same numbers.  Sections, as the folder allows: a summary of the
 folder (rollout summary, sweep ranking, tuning summary, reproduced experiments); the robustness
 envelope of the folder's parameters against the paper's and the baselines
-(:mod:`bhr6p_jax.report.envelope`); impact-peak distributions; fall causes and times; for
+(:mod:`bhr6p_jax.experiments.envelope`); impact-peak distributions; fall causes and times; for
 sweeps the sensitivity of the objective to each parameter and the Pareto front of impact peak
 against fall rate; for tuning the learning curves; traces of a typical and of the worst world;
 snapshots of the worst world.  Whatever cannot be shown is named in a visible note.
+
+The report reads the folder and draws; it runs no simulation itself.  The envelope's worlds are
+simulated by the runner the caller passes in (:attr:`Options.run_envelope`; the command line
+passes :func:`bhr6p_jax.experiments.envelope.for_folder`), and drawn from the result it returns.
 """
 from __future__ import annotations
 
@@ -16,22 +20,22 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from bhr6p_jax.report import analysis, envelope as envelope_lib, folder as folder_lib, snapshots
+from bhr6p_jax.report import analysis, folder as folder_lib, snapshots
 from bhr6p_jax.report.html import Page
 
 
 @dataclass(frozen=True)
 class Options:
-    envelope: bool = True
+    # The robustness envelope: ``run_envelope(folder, show_progress=...)`` simulates it and returns
+    # its result (an :class:`bhr6p_jax.experiments.envelope.EnvelopeResult`; ``bhr6p report``
+    # passes :func:`bhr6p_jax.experiments.envelope.for_folder` with its search options and
+    # randomizations), which the report draws.  None skips the envelope (--no-envelope).
+    run_envelope: Callable[..., Any] | None = None
     snapshots: bool = True
-    search: envelope_lib.Options = envelope_lib.Options()
-    # Randomizations (RandomizeConfig) whose lines the envelope adds to the ideal robot's, besides
-    # the folder's own randomization.
-    randomize: tuple = ()
 
 
 class _Report:
@@ -222,29 +226,21 @@ class _Report:
 
         self.env = None
         self.page.h2("Robustness envelope")
-        if not self.opts.envelope:
+        if self.opts.run_envelope is None:
             self.note("the robustness envelope was skipped (--no-envelope)")
             self.data["envelope"] = None
             return
-        f = self.f
-        sets = envelope_lib.parameter_sets(f.chosen_label, f.controller, f.overrides)
-        own = getattr(f.config, "randomize", None) if f.config is not None else None
-        presets = list(dict.fromkeys(p for p in (own, *self.opts.randomize) if p is not None and p.on))
-        sets = envelope_lib.with_presets(sets, presets)
-        opt = self.opts.search
-        gait = f.gait
-        heading = f.config.engine.heading if f.config is not None else None
-        stabilizer = f.config.engine.stabilizer if f.config is not None else None
-        res = envelope_lib.run(sets, gait, opt, show_progress=self.show, heading=heading, stabilizer=stabilizer)
+        res = self.opts.run_envelope(self.f, show_progress=self.show)
         self.env = res
+        sets, opt, heading, stabilizer = res.sets, res.options, res.heading, res.stabilizer
         labels = [s.label for s in sets]
         stabilized = [s.label for s in sets if s.controller in engine.STABILIZED_CONTROLLERS]
         path = self.png("envelope")
-        plots.envelope(res.table, res.axes, labels, path, envelope_lib.SUCCESS_RATE)
+        plots.envelope(res.table, res.axes, labels, path, res.success_rate)
         self.page.p(
             f"{len(labels)} parameter sets x {len(res.axes)} axes; {opt.rounds} search round(s) of {opt.levels} "
             f"levels x {opt.worlds} world(s), {opt.seconds:g} s each, terrain axes at {res.nominal_speed_kmh:g} km/h. "
-            f"A level passes with >= {envelope_lib.SUCCESS_RATE:.0%} of its worlds standing"
+            f"A level passes with >= {res.success_rate:.0%} of its worlds standing"
             + (" (with fewer than 20 worlds per level: all of them)." if opt.worlds * opt.rounds < 20 else ".")
             + _loops_text(stabilized, stabilizer, heading))
         self.page.image(path, "robustness envelope",
@@ -259,7 +255,7 @@ class _Report:
             rows.append(row)
         self.page.table(["largest level at >= 95 % success", *labels], rows)
         self.data["envelope"] = {
-            "success_rate": envelope_lib.SUCCESS_RATE,
+            "success_rate": res.success_rate,
             "options": dataclasses.asdict(opt),
             "heading": dataclasses.asdict(heading) if heading is not None else None,
             "stabilizer": dataclasses.asdict(stabilizer) if stabilizer is not None else None,
@@ -318,7 +314,7 @@ class _Report:
         if worlds:
             spans = [float(np.max(t[np.isfinite(t)])) for t in times.values() if np.isfinite(t).any()]
             if self.env is not None:
-                spans.append(self.opts.search.seconds)
+                spans.append(self.env.options.seconds)
             if getattr(self, "folder_falls", None) and self.f.config is not None:
                 spans.append(self.f.config.run.seconds)
             horizon = max(spans, default=1.0)
@@ -446,15 +442,13 @@ class _Report:
         frac = np.array([(w["level"][i] - axes[w["axis_idx"][i]].easy)
                          / (axes[w["axis_idx"][i]].hard - axes[w["axis_idx"][i]].easy) for i in cand])
         typical, worst = analysis.typical_and_worst(w, cand, frac)
-        offsets = np.cumsum([0] + [r.level.size for r in env.rounds])
 
         def describe(i):
             a = axes[w["axis_idx"][i]]
             return (f"envelope, {env.sets[0].label}, {a.label} {w['level'][i]:.3g} {a.unit}" + _outcome(w, i))
 
         def model_for(i, times):
-            r = int(np.searchsorted(offsets, i, side="right") - 1)
-            return envelope_lib.world_model(env.terrain, env.rounds[r].hfield_data[i - offsets[r]]), None
+            return env.world_model(i), None
 
         return tr, w, {"typical": typical, "worst": worst}, describe, model_for
 
@@ -535,7 +529,6 @@ def build(path: Path, out: Path | None = None, opts: Options = Options(), show_p
     ``<stem>_<figure>.png`` and the JSON summary as ``<stem>.json``.
     """
     t0 = time.perf_counter()
-    opts.search.validate()
     f = folder_lib.load(Path(path))
     out = Path(out) if out is not None else f.path / "report.html"
     if out.suffix.lower() not in (".html", ".htm"):

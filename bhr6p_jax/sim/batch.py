@@ -34,7 +34,11 @@ _PROGRAMS: OrderedDict = OrderedDict()  # key -> compiled program (or an object 
 
 def cached(key, build: Callable[[], Any]):
     """The cache's entry for ``key``, built with ``build()`` when it has none; the least recently
-    used entries beyond :data:`MAX_PROGRAMS` are dropped (their device memory with them)."""
+    used entries beyond :data:`MAX_PROGRAMS` are dropped (their device memory with them).
+
+    A caller that gets several programs before it runs them keeps a reference to each (as the
+    robustness envelope does for its rounds): a later ``build`` may drop an earlier one from the
+    cache."""
     if key in _PROGRAMS:
         _PROGRAMS.move_to_end(key)
         return _PROGRAMS[key]

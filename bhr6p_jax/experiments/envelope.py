@@ -2,9 +2,10 @@
 
 Six difficulty axes, each a sequence of worlds that grows harder with one number:
 
-* ``stair_height_m``: the ``fig10`` course (``reproduce.FIG10_TERRAIN``) at this height: one
-  step up and, 1.8 m later, down, its edge drawn in 0.62-0.78 m so that the touchdown phase on it
-  varies (both edges lie between the footfalls planned at 4.09 km/h);
+* ``stair_height_m``: the ``fig10`` course
+  (:data:`bhr6p_jax.experiments.reproduce.FIG10_TERRAIN`) at this height: one step up and, 1.8 m
+  later, down, its edge drawn in 0.62-0.78 m so that the touchdown phase on it varies (both edges
+  lie between the footfalls planned at 4.09 km/h);
 * ``slope_pitch_deg``: an uphill plate entered at 0.5-0.8 m;
 * ``slope_roll_deg``: a plate of :data:`ROLL_AXIS_PITCH_DEG` pitch with this roll (a roll needs
   a pitch: see :class:`~bhr6p_jax.terrain.spec.SlopeParams`);
@@ -18,20 +19,20 @@ A parameter set may walk a randomized robot (:mod:`bhr6p_jax.sim.randomize`, a p
 ``realistic``): its line is then the set's under that randomization, drawn per world as a
 rollout draws it (worlds that share an axis, a level and a replicate share the draw too).
 
-Terrain axes are walked at the nominal speed (the folder's).  Every world of every parameter
-set and axis is a world of one compiled program per engine setting, run in chunks of
+Terrain axes are walked at the nominal speed (the folder's).  Every world of every parameter set
+and axis is a world of one compiled program per engine setting, run in chunks of
 ``chunk_worlds``: the terrain is one heightfield whose data differ per world (stairs and plates
 are the courses of :mod:`bhr6p_jax.terrain.course` sampled on a 2 cm grid, rough ground the
-waves of :mod:`bhr6p_jax.terrain.rough`), the walking speed enters through a per-world plan, and
-the controller is a per-world choice between the hierarchy (whose parameters are per world too,
-so the chosen and the paper's parameters share it), the single spring-damper and position
-control.  The engine's loops beyond the paper (``engine.stabilizer``, ``engine.heading``) are
-compiled in or out, and they belong to ``hierarchical`` alone
-(:func:`bhr6p_jax.sim.engine.for_controller`): the sets of ``hierarchical`` run in a program with
-them, those of ``paper`` and the baselines in one without, so that no baseline and no ``paper``
-world walks with the stabilizer.  Worlds that share an axis, a level and a replicate see the
-same terrain and the same initial perturbation whatever their parameter set (common random
-numbers).
+waves of :mod:`bhr6p_jax.terrain.rough`; :mod:`.envelope_terrain` builds it), the walking speed
+enters through a per-world plan, and the controller is a per-world choice between the hierarchy
+(whose parameters are per world too, so the chosen and the paper's parameters share it), the
+single spring-damper and position control.  The engine's loops beyond the paper
+(``engine.stabilizer``, ``engine.heading``) are compiled in or out, and they belong to
+``hierarchical`` alone (:func:`bhr6p_jax.sim.engine.for_controller`): the sets of
+``hierarchical`` run in a program with them, those of ``paper`` and the baselines in one
+without, so that no baseline and no ``paper`` world walks with the stabilizer.  Worlds that
+share an axis, a level and a replicate see the same terrain and the same initial perturbation
+whatever their parameter set (common random numbers).
 
 **Search.**  Round 1 tests ``levels`` evenly spaced levels from the axis's easiest to its
 hardest, ``worlds`` worlds each.  A level *passes* when at least :data:`SUCCESS_RATE` of its
@@ -44,15 +45,25 @@ level, passing means that every world survives.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from mujoco import mjx
+
+from bhr6p_jax import progress
+from bhr6p_jax.errors import ConfigError
+from bhr6p_jax.experiments.envelope_terrain import (ROLL_AXIS_PITCH_DEG, Terrain, envelope_terrain, hfield_data,
+                                                    level_heights, world_model)
+from bhr6p_jax.planning import make_plan
+from bhr6p_jax.sim import batch, randomize
+
+# The controllers, the engine and the runner are imported in the functions that use them, not with
+# the module: importing them starts JAX's backend.
 
 SUCCESS_RATE = 0.95
-ROLL_AXIS_PITCH_DEG = 5.0
-"""Pitch of the plates of the roll axis (the paper's Table II alpha)."""
 
 
 @dataclass(frozen=True)
@@ -78,19 +89,13 @@ PUSH_DURATION_S = 0.1
 PUSH_START_S = (2.0, 4.0)
 AXIS_NAMES = tuple(a.name for a in AXES)
 
-SLOPE = {"kind": "slope", "start_x_m": [0.5, 0.8], "length_m": 8.0}
-ROUGH = {"kind": "rough", "wavelength_m": [0.4, 0.8], "start_x_m": [0.5, 0.8], "waves": 8}
-LENGTH_MARGIN_M = 3.0
-"""Heightfield length beyond the distance walked at the fastest speed."""
-
 BRANCHES = ("hierarchy", "spring_damper", "position")
 """What :func:`select_controller` computes per world.  ``hierarchical`` and ``paper`` are the same
 controller (they differ by the engine's settings, hence by program), so they share a branch."""
 
 
-def _branch(controller: str) -> int:
+def branch(controller: str) -> int:
     """The index in :data:`BRANCHES` of the branch that runs ``controller`` (a registry name)."""
-    # The registry is imported here, not with the module: importing the controllers starts JAX.
     from bhr6p_jax.control import registry
 
     return BRANCHES.index("hierarchy" if controller in registry.HIERARCHY_NAMES else controller)
@@ -113,8 +118,6 @@ class Options:
     chunk_worlds: int = 40
 
     def validate(self):
-        from bhr6p_jax.errors import ConfigError
-
         for name, lo, hi in (("levels", 2, 64), ("worlds", 1, 1024), ("rounds", 1, 10), ("chunk_worlds", 1, 4096)):
             v = getattr(self, name)
             if not lo <= v <= hi:
@@ -193,8 +196,6 @@ def select_controller():
     All three step every period (their cost is small beside the physics); the one chosen drives
     the ankles.  ``info`` is the hierarchy's, zero in worlds that do not run it.
     """
-    import jax.numpy as jnp
-
     from bhr6p_jax.control import registry
     from bhr6p_jax.control.base import Controller
 
@@ -220,7 +221,8 @@ def select_controller():
     return Controller(init=init, step=step), step_with_info
 
 
-def _set_params(s: ParamSet):
+def select_params(s: ParamSet) -> SelectParams:
+    """``s``'s per-world parameters of :func:`select_controller` (NumPy leaves)."""
     from bhr6p_jax.control import params as params_lib
     from bhr6p_jax.control import registry
 
@@ -228,144 +230,8 @@ def _set_params(s: ParamSet):
     _, sd_p, _ = registry.make("spring_damper")
     if s.overrides:
         hier_p = params_lib.replace_dotted(hier_p, s.overrides_dict)
-    import jax
-
     to_np = lambda t: jax.tree.map(lambda x: np.asarray(x, np.float32), t)
-    return SelectParams(np.int32(_branch(s.controller)), to_np(hier_p), to_np(sd_p))
-
-
-# -- the terrain of the envelope --------------------------------------------------------------
-
-HFIELD_RESOLUTION_M = 0.02
-"""Grid of the envelope's heightfield: a stair's riser is one cell wide (a steep face)."""
-HFIELD_WIDTH_M = 4.0
-"""Width across the walk: without the heading hold the blind walk's heading drifts, and on a 2 m
-width 8 s walks could step off its side (``benchmarks/RESULTS.md``)."""
-HFIELD_BACK_M = 1.0
-"""The heightfield starts this far behind x = 0 (the robot starts on its flat part)."""
-HFIELD_BASE_M = 0.1
-FLOOR_BELOW_M = 1.0
-"""The floor plane lies this far below the heightfield's lowest point, to catch a fall."""
-
-
-@dataclass(frozen=True)
-class Terrain:
-    """The compiled structure shared by every world: one heightfield, data per world.
-
-    Stairs and plates are the courses of :mod:`bhr6p_jax.terrain.course`, sampled on the grid
-    (exact for plates, whose faces are planes; a riser becomes a face one cell wide); rough
-    ground is :mod:`bhr6p_jax.terrain.rough`'s wave field on the same grid.  One collision
-    function (sphere-heightfield) serves every kind, which keeps the program small; the sole's
-    edge capsules touch course boxes only, so here a foot over a riser stands on its corners.
-    """
-
-    model: Any  # mujoco.MjModel
-    length_m: float
-    z_low_m: float  # height of normalized elevation 0
-    z_range_m: float  # height span of normalized elevation 0..1
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(rows along y, columns along x)."""
-        return (int(round(HFIELD_WIDTH_M / HFIELD_RESOLUTION_M)) + 1,
-                int(round(self.length_m / HFIELD_RESOLUTION_M)) + 1)
-
-    def grid(self) -> tuple[np.ndarray, np.ndarray]:
-        rows, cols = self.shape
-        return (-HFIELD_BACK_M + np.linspace(0.0, self.length_m, cols),
-                np.linspace(-0.5 * HFIELD_WIDTH_M, 0.5 * HFIELD_WIDTH_M, rows))
-
-
-def _spec(base: dict, **fields):
-    from bhr6p_jax import terrain
-
-    return terrain.parse_spec({**base, **fields}, where="envelope terrain")
-
-
-def _axis(name: str) -> Axis:
-    return AXES[AXIS_NAMES.index(name)]
-
-
-def envelope_terrain(seconds: float) -> Terrain:
-    """The robot on a heightfield long enough for ``seconds`` at the fastest speed tested."""
-    import mujoco
-
-    from bhr6p_jax.robot import constants as rc
-    from bhr6p_jax.terrain import build
-
-    length = min(200.0, math.ceil(_axis("speed_kmh").hard / 3.6 * seconds + LENGTH_MARGIN_M))
-    pitch = math.radians(max(_axis("slope_pitch_deg").hard, ROLL_AXIS_PITCH_DEG))
-    z_high = max(_axis("stair_height_m").hard,
-                 math.tan(pitch) * length + math.tan(math.radians(_axis("slope_roll_deg").hard)) * HFIELD_WIDTH_M)
-    z_low = -_axis("rough_amplitude_m").hard
-    t = Terrain(None, float(length), z_low, z_high - z_low)
-    rows, cols = t.shape
-    s = mujoco.MjSpec.from_file(str(rc.model_path()))
-    s.geom("floor").pos = [0.0, 0.0, z_low - FLOOR_BELOW_M]
-    s.add_hfield(name=build.HFIELD, size=[0.5 * length, 0.5 * HFIELD_WIDTH_M, t.z_range_m, HFIELD_BASE_M],
-                 nrow=rows, ncol=cols, userdata=[0.0] * (rows * cols))
-    body = s.worldbody.add_body(name=build.TERRAIN_BODY)
-    body.add_geom(name=build.HFIELD, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=build.HFIELD,
-                  pos=[-HFIELD_BACK_M + 0.5 * length, 0.0, z_low], rgba=[0.52, 0.5, 0.47, 1.0],
-                  contype=0, conaffinity=1, group=0)
-    n_soles = int(np.asarray(rc.SOLE_GEOM_IDS).size)
-    s.add_numeric(name="max_contact_points", data=[float(n_soles * build.CONTACTS_PER_SOLE["rough"])])
-    m = s.compile()
-    m.hfield_data[:] = -z_low / t.z_range_m
-    return dataclasses.replace(t, model=m)
-
-
-def course_heights(pieces, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Heights (worlds, rows, cols) of courses of boxes on the grid ``x`` (cols,), ``y`` (rows,)."""
-    xi = x[None, None, :] + y[None, :, None] * pieces.tan_skew[:, None, None]  # (w, rows, cols)
-    z = np.zeros(xi.shape)
-    for i in range(pieces.xi0.shape[1]):
-        xi0, xi1 = pieces.xi0[:, i, None, None], pieces.xi1[:, i, None, None]
-        z0, z1 = pieces.z0[:, i, None, None], pieces.z1[:, i, None, None]
-        inside = pieces.active[:, i, None, None] & (xi >= xi0) & (xi < xi1)
-        z = np.where(inside, z0 + (xi - xi0) / np.maximum(xi1 - xi0, 1e-9) * (z1 - z0), z)
-    return z
-
-
-def _level_heights(t: Terrain, axis: str, level: float, n: int, key) -> np.ndarray:
-    """Terrain heights (n, rows, cols) of ``n`` worlds of one axis at one level (m)."""
-    from bhr6p_jax.terrain import course, rough
-
-    draws = course.Draws(key, n)
-    x, y = t.grid()
-    if axis == "rough_amplitude_m":
-        p = _spec(ROUGH, amplitude_m=float(level), length_m=t.length_m, width_m=HFIELD_WIDTH_M,
-                  resolution_m=HFIELD_RESOLUTION_M).params
-        elevation, _ = rough.sample(p, draws)
-        heights = (elevation.astype(np.float64) - 0.5) * rough.elevation_scale(p)
-        return heights.reshape(n, y.size, x.size)
-    if axis == "stair_height_m":  # the fig10 course at this height
-        from bhr6p_jax.reproduce import FIG10_TERRAIN
-
-        pieces, _ = course.stairs(_spec(FIG10_TERRAIN, height_m=float(level)).params, draws)
-    elif axis == "slope_pitch_deg":
-        pieces, _ = course.slope(_spec(SLOPE, alpha_deg=float(level), beta_deg=0.0).params, draws)
-    elif axis == "slope_roll_deg":
-        pieces, _ = course.slope(_spec(SLOPE, alpha_deg=ROLL_AXIS_PITCH_DEG, beta_deg=float(level)).params,
-                                 draws)
-    else:  # speed and pushes: flat ground
-        return np.zeros((n, y.size, x.size))
-    return course_heights(pieces, x, y)
-
-
-def hfield_data(t: Terrain, heights_m: np.ndarray) -> np.ndarray:
-    """MuJoCo's normalized elevation (worlds, rows * cols) of heights (worlds, rows, cols)."""
-    data = (heights_m - t.z_low_m) / t.z_range_m
-    return np.clip(data, 0.0, 1.0).astype(np.float32).reshape(heights_m.shape[0], -1)
-
-
-def world_model(t: Terrain, data: np.ndarray):
-    """A copy of the envelope's C model with one world's heightfield (for rendering)."""
-    import copy
-
-    m = copy.copy(t.model)
-    m.hfield_data[:] = data
-    return m
+    return SelectParams(np.int32(branch(s.controller)), to_np(hier_p), to_np(sd_p))
 
 
 # -- the search -------------------------------------------------------------------------------
@@ -394,6 +260,16 @@ class EnvelopeResult:
     compile_s: float
     run_s: float
     table: list[dict] = field(default_factory=list)  # per (set, axis): levels, rates, edge
+    heading: Any = None  # the HeadingConfig of hierarchical's worlds (None: a rollout's default)
+    stabilizer: Any = None  # the StabilizerConfig of hierarchical's worlds (None: a rollout's default)
+    success_rate: float = SUCCESS_RATE  # a level passes with this share of its worlds standing
+
+    def world_model(self, world: int):
+        """A copy of the C model with the heightfield of ``world`` (an index of :meth:`worlds`),
+        for rendering it."""
+        offsets = np.cumsum([0] + [r.level.size for r in self.rounds])
+        r = int(np.searchsorted(offsets, world, side="right") - 1)
+        return world_model(self.terrain, self.rounds[r].hfield_data[world - offsets[r]])
 
     def worlds(self) -> dict[str, np.ndarray]:
         """Every world of every round, concatenated: set, axis, level, round, metrics."""
@@ -445,9 +321,6 @@ def _next_levels(axis: Axis, found: dict, n_levels: int) -> np.ndarray:
     return lo + (hi - lo) * np.arange(1, n_levels + 1) / (n_levels + 1)
 
 
-_COMPILED: dict = {}
-
-
 def engine_programs(sets: list[ParamSet], ecfg) -> tuple[list, np.ndarray]:
     """The distinct engine configs that ``sets`` run with (in the order of the sets) and, per
     set, the index of its own.
@@ -467,8 +340,6 @@ def engine_programs(sets: list[ParamSet], ecfg) -> tuple[list, np.ndarray]:
 def _program_randomize(s: ParamSet):
     """The static randomization of ``s``'s program: its preset's, with one push per world (whose
     force every world but those of the push axis sets to zero)."""
-    from bhr6p_jax.sim import randomize
-
     base = s.randomize if s.randomize is not None else randomize.OFF
     one = lambda v: randomize.Range(float(v), float(v))
     push = randomize.PushConfig(count=1, start_s=randomize.Range(*PUSH_START_S), force_n=one(1.0),
@@ -479,8 +350,6 @@ def _program_randomize(s: ParamSet):
 def _world_randomization(rz, t: Terrain, mjx_model, in_axes, seed: int, rep_id, axis_idx, level):
     """Per world (all of a round's): the program's batched model fields (NumPy), its ``in_axes``
     and the engine's draws, with each push scaled to its world's impulse (zero off the push axis)."""
-    from bhr6p_jax.sim import randomize
-
     draws = randomize.draw_worlds(rz, seed, len(rep_id), indices=rep_id)
     impulse = np.where(axis_idx == AXIS_NAMES.index("push_impulse_n_s"), level, 0.0)
     draws["push_force_n"] = (draws["push_force_n"] * (impulse / PUSH_DURATION_S)[:, None, None]).astype(np.float32)
@@ -503,20 +372,14 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
     (``None``: a rollout's defaults, those of :class:`~bhr6p_jax.sim.engine.EngineConfig`); the
     other controllers run without either, as a rollout of theirs does.
     """
-    import jax
-    import jax.numpy as jnp
-    from mujoco import mjx
-
-    from bhr6p_jax import progress
-    from bhr6p_jax.planning import make_plan
     from bhr6p_jax.sim import engine, runner
 
     options.validate()
     nominal = float(gait.speed_kmh)
-    t = envelope_terrain(options.seconds)
+    t = envelope_terrain(options.seconds, {a.name: a.hard for a in AXES})
     per_round = options.levels * options.worlds
     n_worlds = len(sets) * len(AXES) * per_round
-    set_params = [_set_params(s) for s in sets]
+    set_params = [select_params(s) for s in sets]
 
     ecfg = engine.EngineConfig(control_dt_s=gait.control_dt_s, walk_start_s=runner.walk_start_s(gait),
                                trace_every=runner.DEFAULT_TRACE_EVERY)
@@ -548,6 +411,11 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
     base_key = jax.random.fold_in(jax.random.PRNGKey(options.seed), 7)
     rounds: list[Round] = []
     compile_s = run_s = 0.0
+    # Each program comes from sim/batch.py's bounded cache (shared with later envelopes of the
+    # process) and is kept here for every round: a program that a later compile evicts from the
+    # cache (several presets make more programs than it holds) is neither lost between its
+    # compile and its chunks nor compiled again for the next round.
+    compiled: dict[int, Any] = {}
     for r in range(options.rounds):
         set_idx, axis_idx, level, rep_id = [], [], [], []
         data = np.empty((n_worlds, t.model.hfield_data.size), np.float32)
@@ -557,7 +425,7 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
                 key = (ai, float(v))
                 if key not in drawn:
                     k = jax.random.fold_in(jax.random.fold_in(base_key, r), len(drawn))
-                    heights = _level_heights(t, AXES[ai].name, key[1], options.worlds, k)
+                    heights = level_heights(t, AXES[ai].name, key[1], options.worlds, k)
                     drawn[key] = (len(drawn), hfield_data(t, heights))
                 draw_id, worlds = drawn[key]
                 for rep in range(options.worlds):
@@ -598,24 +466,31 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
             return mjx_model.tree_replace(fields), plan_c, params_c, inits_c
 
         for pi, pcfg in enumerate(programs):
-            chunk = chunk_of[pi]
-            if (cache_key, chunk, pcfg) in _COMPILED:
+            if pi in compiled:
                 continue
+            chunk = chunk_of[pi]
             p_axes = rz_worlds[pi][1]
-            inner = engine.make_rollout(t.model, controller, pcfg, model_in_axes=p_axes, step_with_info=step_info)
-            outer = jax.jit(jax.vmap(inner, in_axes=(p_axes, 0, 0, 0)))
             what = ("with" if pcfg.stabilizer.on else "without") + " the stabilizer" + (
                 f", randomize {pcfg.randomize.name}" if pcfg.randomize.name != "none" else "")
             first = next(take for p_, take in chunks if p_ == pi)
-            with progress.compiling(f"the envelope's rollout ({chunk} worlds x {options.seconds:g} s, "
-                                f"{what})", show_progress) as c:
-                _COMPILED[(cache_key, chunk, pcfg)] = outer.lower(*chunk_args(pi, first)).compile()
-            compile_s += c["seconds"]
+
+            def build():  # called at once by batch.cached, on a miss only
+                nonlocal compile_s
+                inner = engine.make_rollout(t.model, controller, pcfg, model_in_axes=p_axes,
+                                            step_with_info=step_info)
+                outer = jax.jit(jax.vmap(inner, in_axes=(p_axes, 0, 0, 0)))
+                with progress.compiling(f"the envelope's rollout ({chunk} worlds x {options.seconds:g} s, "
+                                        f"{what})", show_progress) as c:
+                    program = outer.lower(*chunk_args(pi, first)).compile()
+                compile_s += c["seconds"]
+                return program
+
+            compiled[pi] = batch.cached(("envelope", cache_key, chunk, pcfg), build)
         outs, order = [], []
         with progress.phase(f"envelope round {r + 1} of {options.rounds} ({n_worlds} worlds in "
                             f"{len(chunks)} chunks)", show_progress) as c:
             for pi, take in chunks:
-                out = jax.block_until_ready(_COMPILED[(cache_key, chunk_of[pi], programs[pi])](*chunk_args(pi, take)))
+                out = jax.block_until_ready(compiled[pi](*chunk_args(pi, take)))
                 keep = np.concatenate([[True], take[1:] != take[:-1]])  # not the padding
                 outs.append(jax.tree.map(lambda x: np.asarray(x)[keep, 0], out))
                 order.append(take[keep])
@@ -629,10 +504,28 @@ def run(sets: list[ParamSet], gait, options: Options = Options(), show_progress:
             for (si, ai) in levels:
                 found = _found(rounds, si, ai)
                 levels[(si, ai)] = _next_levels(AXES[ai], found, options.levels)
-    res = EnvelopeResult(sets, AXES, options, nominal, rounds, t, compile_s, run_s)
+    res = EnvelopeResult(sets, AXES, options, nominal, rounds, t, compile_s, run_s, heading=heading,
+                         stabilizer=stabilizer)
     res.table = [dict(set=s.label, axis=a.name, **_found(rounds, si, ai))
                  for si, s in enumerate(sets) for ai, a in enumerate(AXES)]
     return res
+
+
+def for_folder(f, options: Options = Options(), presets=(), show_progress: bool = True) -> EnvelopeResult:
+    """The envelope of a results folder ``f`` (:class:`bhr6p_jax.report.folder.Folder`): its
+    parameters (if it has chosen ones) beside ``paper`` and the baselines (:func:`parameter_sets`),
+    on the ideal robot and under the folder's own randomization and each of ``presets``
+    (:func:`with_presets`), at the folder's speed, with its heading hold and stabilizer.
+
+    ``bhr6p report`` runs it and hands the result to :func:`bhr6p_jax.report.make.build`, which
+    draws it.
+    """
+    sets = parameter_sets(f.chosen_label, f.controller, f.overrides)
+    own = getattr(f.config, "randomize", None) if f.config is not None else None
+    sets = with_presets(sets, list(dict.fromkeys(p for p in (own, *presets) if p is not None and p.on)))
+    heading = f.config.engine.heading if f.config is not None else None
+    stabilizer = f.config.engine.stabilizer if f.config is not None else None
+    return run(sets, f.gait, options, show_progress=show_progress, heading=heading, stabilizer=stabilizer)
 
 
 def _found(rounds: list[Round], si: int, ai: int) -> dict:
@@ -652,3 +545,4 @@ def _trace_or_nan(out, key, outs):
     like = next(o.traces[key] for o in outs if key in o.traces)
     worlds = next(iter(out.traces.values())).shape[0]
     return np.full((worlds,) + like.shape[1:], np.nan, like.dtype if np.issubdtype(like.dtype, np.floating) else np.float32)
+

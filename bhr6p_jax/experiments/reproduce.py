@@ -27,11 +27,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+import yaml
 
 from bhr6p_jax import config as config_lib
+from bhr6p_jax.control import dsd, registry
+from bhr6p_jax.planning import make_plan
+from bhr6p_jax.robot import constants as rc
 from bhr6p_jax.sim import runner
 
 EXPERIMENTS = ("fig9", "fig10", "fig12", "table2")
@@ -71,8 +76,6 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def _cfg(base: config_lib.RunConfig, **run) -> config_lib.RunConfig:
-    from bhr6p_jax.control import registry
-
     cfg = dataclasses.replace(base, run=dataclasses.replace(base.run, **run))
     if cfg.run.controller not in registry.HIERARCHY_NAMES:
         # Baselines run with their own parameters; a config tunes the hierarchy, of both
@@ -88,8 +91,6 @@ def _run(cfg, show_progress):
 
 def fig9(base, batch, show_progress, out_dir) -> dict:
     """Passive DSD (paper values) against a single spring-damper of equal final value and t50."""
-    from bhr6p_jax.control import dsd
-
     p = dsd.default_holding_params().z
     k1, d1, k2, d2 = (float(p.k1), float(p.d1), float(p.k2), float(p.d2))
     final = 1.0 / k1 + 1.0 / k2
@@ -127,9 +128,6 @@ def stair_landing_window_s(gait, seconds: float, edge_x_m: float) -> tuple[float
     landing (early, on a stair the foot cannot see) and the weight's transfer onto it, the event
     of the paper's figure.  The course's step down, which the paper's test has not, lies well
     after it."""
-    from bhr6p_jax.planning import make_plan
-    from bhr6p_jax.robot import constants as rc
-
     plan = make_plan(gait, seconds)
     support = np.asarray(plan.support) > 0.5
     heel_x = np.asarray(plan.ankle_pos_m)[:, :, 0] + np.min(rc.SOLE_CORNERS_FOOT[:, :, 0], axis=1)
@@ -193,10 +191,6 @@ def fig10(base, batch, show_progress, out_dir) -> dict:
 
 def _write_terrain(out_dir, name: str, spec: dict) -> str:
     """The experiment's terrain as a file beside its results (so the run can be repeated)."""
-    from pathlib import Path
-
-    import yaml
-
     path = Path(out_dir) / f"terrain_{name}.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
