@@ -26,7 +26,7 @@ from bhr6p_jax import runtime
 runtime.configure_process()
 
 from bhr6p_jax import config as config_lib  # noqa: E402
-from bhr6p_jax.experiments.reproduce import wilson_interval  # noqa: E402
+from bhr6p_jax.stats import wilson_interval  # noqa: E402
 from bhr6p_jax.sim import runner  # noqa: E402
 from bhr6p_jax.tune.gradient import paired_p95_difference  # noqa: E402
 

@@ -202,7 +202,7 @@ def test_metrics_intervals_and_ranking():
 def test_wilson_interval_is_scipys_to_the_rounding_of_z():
     from scipy import stats
 
-    from bhr6p_jax.experiments.reproduce import wilson_interval
+    from bhr6p_jax.stats import wilson_interval
 
     assert wilson_interval(0, 0) == (0.0, 1.0)
     for n in (1, 2, 5, 8, 32, 100, 4096):

@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 from bhr6p_jax import config as config_lib
+from bhr6p_jax.stats import wilson_interval
 from bhr6p_jax.control import dsd, registry
 from bhr6p_jax.planning import make_plan
 from bhr6p_jax.robot import constants as rc
@@ -54,25 +55,6 @@ FIG10_TERRAIN = {
     "steps": 1,
     "profile": "up_down",
 }
-
-
-def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a binomial rate ``k / n`` (95 % by default); ``(0, 1)`` for ``n = 0``.
-
-    ``z`` is the normal quantile; 1.96 is the 0.975 normal quantile (1.959964...) rounded, so the
-    endpoints lie within 1e-5 of ``scipy.stats.binomtest(k, n).proportion_ci(0.95, "wilson")``.
-    The formula is written out, not taken from scipy, because these endpoints are columns of a
-    sweep's ``results.csv`` (``fall_rate_lo``, ``diverged_hi``, ...) written to full precision:
-    scipy's quantile, or even its order of operations at this ``z``, changes their last digits,
-    and a resumed sweep keeps the rows that an earlier run wrote beside the ones it adds.
-    """
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def _cfg(base: config_lib.RunConfig, **run) -> config_lib.RunConfig:

@@ -8,8 +8,7 @@ the same number) and a resumed sweep compares text (:func:`existing_rows`), so t
 table equals an uninterrupted one byte for byte.  :func:`true_metrics` adds bootstrap intervals
 of the impact p95 for the tuner's summaries.
 
-YAML, the simulator and :mod:`bhr6p_jax.experiments.reproduce` are imported inside the functions that use
-them: this module is imported when a file is read, before anything needs them.
+YAML and the simulator are imported inside the functions that use them: this module is imported when a file is read, before anything needs them.
 """
 from __future__ import annotations
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from bhr6p_jax._io import atomic_write
 from bhr6p_jax.errors import ConfigError
+from bhr6p_jax.stats import wilson_interval
 from bhr6p_jax.tune.space import format_g, number
 
 RESULTS_CSV = "results.csv"
@@ -90,7 +90,6 @@ def mean_ci(x: np.ndarray) -> tuple[float, float, float]:
 
 def candidate_metrics(metrics: Mapping[str, np.ndarray], objective: Objective) -> dict[str, Any]:
     """The table's metric columns for one candidate from its per-world metrics."""
-    from bhr6p_jax.experiments.reproduce import wilson_interval
     from bhr6p_jax.sim.runner import weight_n
 
     diverged = np.asarray(metrics["diverged"], bool)
