@@ -72,7 +72,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -96,7 +96,8 @@ from bhr6p_jax.tune.tuning import Optimizer, Tune, Worlds, initial_z, load, nump
 # and its parameter map live in bhr6p_jax.tune.tuning, the true metrics in bhr6p_jax.tune.table).
 __all__ = [
     "CHECKPOINT", "CURVE_CSV", "CURVE_FIXED", "CURVE_HELDOUT", "FALL_SCALE_M", "ZMP_MARGIN_SCALE_M",
-    "ZMP_TRACKING_SCALE_M", "TuneResult", "format_summary", "make_loss_and_jacobian", "per_world_loss",
+    "ZMP_TRACKING_SCALE_M", "Tuner", "TunerState", "TuneResult", "format_summary", "make_loss_and_jacobian",
+    "make_tuner", "per_world_loss", "print_iteration",
     "reduce_worlds", "run", "summary", "tuned_config",
     "Tune", "Worlds", "initial_z", "load", "numpy_values", "parse", "values", "paired_p95_difference",
     "true_metrics",
@@ -290,15 +291,102 @@ def _peak_bytes() -> int | None:
     return int(stats["peak_bytes_in_use"]) if stats and "peak_bytes_in_use" in stats else None
 
 
+class TunerState(NamedTuple):
+    """What one gradient iteration hands the next, and a checkpoint keeps."""
+    iteration: int  # iterations done
+    z: Any  # (parameters,) unconstrained coordinates (module docstring, **Parameters**)
+    opt_state: Any  # optax's state
+    dropped_worlds: int  # worlds dropped so far for a gradient that was not finite
+
+
+@dataclass(frozen=True)
+class Tuner:
+    """The gradient loop of one tuning file as a step on :class:`TunerState`, in the shape of
+    brax's training states: :meth:`init` gives the first state, :meth:`step` one iteration (fresh
+    training worlds, the loss and its Jacobian, the update) and its row of the learning curve.
+    :func:`run` drives it and adds what is not the optimizer's: held-out scores, timings,
+    checkpoints and progress.  :func:`make_tuner` builds it."""
+    tune: Tune
+    program: Any  # the compiled per-world loss and Jacobian
+    optimizer: Any  # an optax GradientTransformation
+    learning_rate: Callable[[int], Any]  # the schedule, by iteration
+    weights: Any  # the loss terms' weights
+    engine_overrides: Mapping[str, Any]  # the training rollouts' engine settings
+    reverse: bool  # reverse mode: its rollouts run the solver with one iteration
+
+    def init(self) -> TunerState:
+        import jax.numpy as jnp
+
+        z = jnp.asarray(initial_z(self.tune))
+        return TunerState(0, z, self.optimizer.init(z), 0)
+
+    def step(self, state: TunerState) -> tuple[TunerState, dict]:
+        """One iteration, on the training worlds of seed ``train.seed + state.iteration``."""
+        import jax.numpy as jnp
+        import optax
+
+        from bhr6p_jax.sim import runner
+
+        tune, it = self.tune, state.iteration
+        cfg = tune.run_config(tune.train, seed=tune.train.seed + it, engine=dict(self.engine_overrides))
+        _, args, _ = runner.prepare(cfg, info=False, solver_iterations=1 if self.reverse else None)
+        loss_w, jac = self.program(state.z, self.weights, *args)
+        counts = {}
+        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac), tune.gradient.world_clip, counts,
+                                         tune.loss.tail_fraction)
+        dropped = int(len(loss_w) - n_ok)
+        z, opt_state = state.z, state.opt_state
+        if n_ok:
+            updates, opt_state = self.optimizer.update(jnp.asarray(grad), opt_state, z)
+            z = optax.apply_updates(z, updates)
+        row = {"iteration": it + 1, "loss": loss, "grad_norm": float(np.linalg.norm(grad)), "finite_worlds": n_ok,
+               "dropped_worlds": dropped, "clipped_worlds": counts["clipped"], "tail_worlds": counts["tail"],
+               "learning_rate": float(self.learning_rate(it))}
+        row.update(dict(zip(tune.columns, column_values(tune.axes, numpy_values(tune, z)))))
+        return TunerState(it + 1, z, opt_state, state.dropped_worlds + dropped), row
+
+
+def make_tuner(tune: Tune, show_progress: bool = True) -> Tuner:
+    """The :class:`Tuner` of ``tune``, its gradient compiled (or taken from the program cache)."""
+    import jax.numpy as jnp
+
+    from bhr6p_jax.sim import runner
+
+    reverse = tune.gradient.mode == "reverse"
+    engine_over = {"window_steps": tune.gradient.window_steps, "checkpoint_steps": reverse}
+    train_cfg = tune.run_config(tune.train, engine=engine_over)
+    fn, args0, _ = runner.prepare(train_cfg, info=False, solver_iterations=1 if reverse else None)
+    f = make_loss_and_jacobian(tune, fn, tune.gradient.mode)
+    weights = jnp.asarray(tune.loss.weights())
+    optimizer, lr_fn = _optimizer(tune.optimizer, tune.iterations)
+    key = ("gradient", tune.axes, tune.terrain, tune.randomize, tune.speed_kmh, tune.train.worlds, tune.train.seconds,
+           tune.gradient)
+    program = batch_lib.compiled(key, f, (jnp.asarray(initial_z(tune)), weights, *args0), show_progress,
+                                 f"{tune.gradient.mode}-mode gradient ({tune.train.worlds} worlds x "
+                                 f"{tune.train.seconds:g} s, {len(tune.axes)} parameters)")
+    return Tuner(tune, program, optimizer, lr_fn, weights, engine_over, reverse)
+
+
+def print_iteration(tune: Tune, row: dict, n_worlds: int):
+    """The default progress line of one iteration, on stderr."""
+    hd = f", held-out p95 {row['heldout_impact_peak_bw_p95']:.3f} bw, falls {row['heldout_fall_rate']:.2f}" \
+        if "heldout_score" in row else ""
+    sys.stderr.write(f"iteration {row['iteration']}/{tune.iterations}: loss {row['loss']:.4f}, "
+                     f"|g| {row['grad_norm']:.3g}, {row['finite_worlds']}/{n_worlds} worlds{hd} "
+                     f"({row['iteration_s']:.1f} s)\n")
+
+
 def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress: bool = True,
-        stop_after: int | None = None) -> TuneResult | None:
+        stop_after: int | None = None,
+        on_iteration: Callable[[dict], None] | None = None) -> TuneResult | None:
     """Tune, validate, compare with random search; write the results folder.
 
     ``stop_after`` returns ``None`` after that many iterations of this call, as an
-    interruption would leave it (to test resuming).
+    interruption would leave it (to test resuming).  ``on_iteration`` receives each iteration's
+    row of the learning curve once it is written (by default, with ``show_progress``, a line on
+    stderr).
     """
     import jax.numpy as jnp
-    import optax
     import yaml
 
     from bhr6p_jax import plotting
@@ -321,34 +409,22 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     atomic_write(out / "tune.yaml", yaml.safe_dump(tune.resolved(), sort_keys=False).encode())
     atomic_write(out / "versions.json", json.dumps(versions(), indent=2).encode())
 
-    reverse = tune.gradient.mode == "reverse"
-    engine_over = {"window_steps": tune.gradient.window_steps, "checkpoint_steps": reverse}
-    train_cfg = tune.run_config(tune.train, engine=engine_over)
-    fn, args0, _ = runner.prepare(train_cfg, info=False, solver_iterations=1 if reverse else None)
-    f = make_loss_and_jacobian(tune, fn, tune.gradient.mode)
-    weights = jnp.asarray(tune.loss.weights())
-    optimizer, lr_fn = _optimizer(tune.optimizer, tune.iterations)
-
-    z = jnp.asarray(initial_z(tune))
-    opt_state = optimizer.init(z)
-    start, rows, dropped_total, heldout_before = 0, [], 0, None
+    tuner = make_tuner(tune, show_progress)
+    state = tuner.init()
+    start, rows, heldout_before = 0, [], None
     if resume and ckpt_path.is_file():
         try:
             ck = json.loads(ckpt_path.read_text())
             z = jnp.asarray(np.asarray(ck["z"], np.float32))
-            opt_state = _tree_from_json(opt_state, ck["opt_state"])
-            start, rows, dropped_total = int(ck["iteration"]), list(ck["rows"]), int(ck["dropped_worlds"])
+            opt_state = _tree_from_json(state.opt_state, ck["opt_state"])
+            start, rows = int(ck["iteration"]), list(ck["rows"])
+            state = TunerState(start, z, opt_state, int(ck["dropped_worlds"]))
             heldout_before = ck.get("heldout_before")
         except (KeyError, ValueError, TypeError, json.JSONDecodeError):
             raise ConfigError(f"--resume: {ckpt_path} is not a checkpoint of this tool") from None
-        if z.shape != (len(tune.axes),):
-            raise ConfigError(f"--resume: {ckpt_path} has {z.shape[0]} parameters, the file {len(tune.axes)}")
+        if state.z.shape != (len(tune.axes),):
+            raise ConfigError(f"--resume: {ckpt_path} has {state.z.shape[0]} parameters, the file {len(tune.axes)}")
 
-    key = ("gradient", tune.axes, tune.terrain, tune.randomize, tune.speed_kmh, tune.train.worlds, tune.train.seconds,
-           tune.gradient)
-    compiled = batch_lib.compiled(key, f, (z, weights, *args0), show_progress,
-                                  f"{tune.gradient.mode}-mode gradient ({tune.train.worlds} worlds x "
-                                  f"{tune.train.seconds:g} s, {len(tune.axes)} parameters)")
     hkey = ("heldout", tune.terrain, tune.randomize, tune.speed_kmh, tune.heldout)
     heldout = batch_lib.cached(hkey, lambda: batch_lib.Evaluator(
         tune.run_config(tune.heldout), show_progress,
@@ -359,12 +435,15 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     before_m = {k: np.asarray(v) for k, v in heldout_before["metrics"].items()}
     if start == 0 and not rows:
         tm = candidate_metrics(before_m, tune.objective)
-        rows.append({"iteration": 0, **dict(zip(tune.columns, column_values(tune.axes, numpy_values(tune, z)))),
+        rows.append({"iteration": 0, **dict(zip(tune.columns, column_values(tune.axes, numpy_values(tune, state.z)))),
                      "heldout_fall_rate": tm["fall_rate"] + tm["diverged"],
                      "heldout_impact_peak_bw_p95": tm["impact_peak_bw_p95"], "heldout_score": tm["score"]})
 
-    steps_per_rollout = int(round(tune.train.seconds / train_cfg.gait.control_dt_s))
-    substeps = int(round(train_cfg.gait.control_dt_s / runner.terrain_model(runner.terrain_spec(tune.terrain)).opt.timestep))
+    control_dt_s = tune.run_config(tune.train).gait.control_dt_s
+    steps_per_rollout = int(round(tune.train.seconds / control_dt_s))
+    substeps = int(round(control_dt_s / runner.terrain_model(runner.terrain_spec(tune.terrain)).opt.timestep))
+    if on_iteration is None and show_progress:
+        on_iteration = lambda row: print_iteration(tune, row, tune.train.worlds)  # noqa: E731
     head = _curve_header(tune)
 
     def write_curve():
@@ -383,23 +462,8 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
     last_met = None
     for it in range(start, tune.iterations):
         t_it = time.perf_counter()
-        seed = tune.train.seed + it
-        _, args, _ = runner.prepare(tune.run_config(tune.train, seed=seed, engine=engine_over), info=False,
-                                    solver_iterations=1 if reverse else None)
-        loss_w, jac = compiled(z, weights, *args)
-        counts = {}
-        loss, grad, n_ok = reduce_worlds(np.asarray(loss_w), np.asarray(jac), tune.gradient.world_clip, counts,
-                                         tune.loss.tail_fraction)
-        dropped = int(len(loss_w) - n_ok)
-        dropped_total += dropped
-        lr = float(lr_fn(it))
-        if n_ok:
-            updates, opt_state = optimizer.update(jnp.asarray(grad), opt_state, z)
-            z = optax.apply_updates(z, updates)
-        leaves = numpy_values(tune, z)
-        row = {"iteration": it + 1, "loss": loss, "grad_norm": float(np.linalg.norm(grad)), "finite_worlds": n_ok,
-               "dropped_worlds": dropped, "clipped_worlds": counts["clipped"], "tail_worlds": counts["tail"], "learning_rate": lr}
-        row.update(dict(zip(tune.columns, column_values(tune.axes, leaves))))
+        state, row = tuner.step(state)
+        leaves = numpy_values(tune, state.z)
         last = it + 1 == tune.iterations
         if (it + 1) % tune.heldout_every == 0 or last:
             last_met, h = heldout_row(leaves)
@@ -408,19 +472,16 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         row["peak_device_bytes"] = _peak_bytes()  # None (nan in the curve) where the device reports none
         rows.append(row)
         write_curve()
-        ck = {"iteration": it + 1, "z": np.asarray(z).tolist(), "opt_state": _tree_to_json(opt_state),
-              "rows": rows, "dropped_worlds": dropped_total, "heldout_before": heldout_before}
+        ck = {"iteration": it + 1, "z": np.asarray(state.z).tolist(), "opt_state": _tree_to_json(state.opt_state),
+              "rows": rows, "dropped_worlds": state.dropped_worlds, "heldout_before": heldout_before}
         atomic_write(ckpt_path, json.dumps(ck).encode())
-        if show_progress:
-            hd = f", held-out p95 {row['heldout_impact_peak_bw_p95']:.3f} bw, falls {row['heldout_fall_rate']:.2f}" \
-                if "heldout_score" in row else ""
-            sys.stderr.write(f"iteration {it + 1}/{tune.iterations}: loss {loss:.4f}, |g| {row['grad_norm']:.3g}, "
-                             f"{n_ok}/{len(loss_w)} worlds{hd} ({row['iteration_s']:.1f} s)\n")
+        if on_iteration is not None:
+            on_iteration(row)
         done_here += 1
         if stop_after is not None and done_here >= stop_after and not last:
             return None
     gradient_wall = time.perf_counter() - t_grad
-    leaves = numpy_values(tune, z)
+    leaves = numpy_values(tune, state.z)
     if last_met is None:
         last_met, _ = heldout_row(leaves)
     after = true_metrics(last_met, tune.objective)
@@ -453,7 +514,7 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         heldout_before=before, heldout_after=after, random_search=rs_result, impact_p95_change_bw=change,
         iterations=tune.iterations, config=cfg_path, curve=out / CURVE_CSV, wall_s=time.perf_counter() - t_start,
         gradient_wall_s=gradient_wall, random_search_wall_s=rs_wall, simulated_steps=simulated,
-        dropped_worlds=dropped_total, peak_device_bytes=_peak_bytes(), cmaes=es_result, cmaes_wall_s=es_wall,
+        dropped_worlds=state.dropped_worlds, peak_device_bytes=_peak_bytes(), cmaes=es_result, cmaes_wall_s=es_wall,
     )
     atomic_write(out / "summary.json", json.dumps(summary(result), indent=2).encode())
     stamp = {"kind": "tune", "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
