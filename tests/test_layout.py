@@ -88,6 +88,25 @@ def test_no_private_name_is_imported_across_modules():
     assert crossing == []
 
 
+# The README's layout, top to bottom: each entry may import only itself and those above it.
+LAYERS = ("__init__", "errors", "_io", "stats", "progress", "plotting", "_cache", "runtime", "linalg", "robot",
+          "terrain", "planning", "control", "metrics", "sim.randomize", "sim.sharding", "sim.engine", "config",
+          "sim.runner", "sim.batch", "tune", "experiments", "report", "cli")
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")[1:]
+    for key in (".".join(parts[:2]), parts[0] if parts else "__init__"):
+        if key in LAYERS:
+            return LAYERS.index(key)
+    raise AssertionError(f"{module} is in no layer of the README's layout")
+
+
+def test_each_layer_imports_only_those_above_it():
+    upward = [f"{src}:{line} -> {dst}" for src, dst, line, _ in IMPORTS if _layer(dst) > _layer(src)]
+    assert upward == []
+
+
 def test_report_imports_no_experiment():
     upward = [f"{src}:{line} -> {dst}" for src, dst, line, _ in IMPORTS
               if src.startswith("bhr6p_jax.report") and dst.startswith("bhr6p_jax.experiments")]
