@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
@@ -37,6 +36,7 @@ runtime.configure_process()
 from bhr6p_jax import config as config_lib  # noqa: E402
 from bhr6p_jax.robot import constants as rc  # noqa: E402
 from bhr6p_jax.sim import runner  # noqa: E402
+from bhr6p_jax.stats import wilson_interval  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RUNGS = ("flat", "speeds", "waves_3mm", "slope_up_2_5deg", "slope_up_5deg", "slope_down_5deg",
@@ -44,17 +44,6 @@ DEFAULT_RUNGS = ("flat", "speeds", "waves_3mm", "slope_up_2_5deg", "slope_up_5de
 SPEEDS_KMH = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5)
 PAPER_SPEED_KMH = 4.09
 WILSON_Z = 1.959964
-
-
-def wilson(k: int, n: int) -> tuple[float, float]:
-    """95 % Wilson score interval of a rate k / n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1.0 + WILSON_Z ** 2 / n
-    centre = (p + WILSON_Z ** 2 / (2 * n)) / den
-    half = WILSON_Z * math.sqrt(p * (1 - p) / n + WILSON_Z ** 2 / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def terrain_arg(name: str) -> str:
@@ -87,7 +76,7 @@ def measure(rung: str, terrain: str, speed_kmh: float, controller: str, args, en
     bad = int((fallen | diverged).sum())
     peak = np.asarray(m["impact_peak_n"])
     weight = float(rc.ROBOT_WEIGHT_N)
-    lo, hi = wilson(bad, args.batch)
+    lo, hi = wilson_interval(bad, args.batch, WILSON_Z)
     return {
         "rung": rung, "terrain": terrain, "speed_kmh": speed_kmh, "controller": controller,
         "worlds": args.batch, "seconds": args.seconds, "seed": args.seed, "randomize": args.randomize,
