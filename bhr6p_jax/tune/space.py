@@ -297,3 +297,20 @@ def column_values(axes: tuple[Axis, ...], leaves: Mapping[str, np.ndarray]) -> l
         else:
             vals.extend(float(x) for x in np.ravel(leaf))
     return vals
+
+
+def terrain_field(value, base) -> str:
+    """A sweep or tuning file's ``terrain``: a name or a file (relative to the file's folder
+    ``base``), resolved and checked now, so that a bad one is one line before anything runs."""
+    from bhr6p_jax import terrain as terrain_lib
+    from bhr6p_jax.sim import runner  # the simulator, only when a file is read
+
+    if not isinstance(value, str):
+        raise ConfigError(f"terrain: expected a name or a file, got {value!r}")
+    terrain = terrain_lib.resolve(value, base)
+    try:
+        runner.terrain_spec(terrain)
+    except ConfigError as err:
+        msg = str(err)
+        raise ConfigError(msg if msg.startswith("terrain") else f"terrain: {msg}") from None
+    return terrain

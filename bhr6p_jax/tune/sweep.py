@@ -73,7 +73,7 @@ from bhr6p_jax.errors import ConfigError
 from bhr6p_jax.sim import batch as batch_lib
 from bhr6p_jax.sim.batch import chunk_layout, program_key
 from bhr6p_jax.tune import space, table
-from bhr6p_jax.tune.space import METHODS, Axis, column_values, format_g, integer, number, parse_axes, tunable_leaves
+from bhr6p_jax.tune.space import METHODS, Axis, column_values, format_g, integer, number, parse_axes, terrain_field, tunable_leaves
 from bhr6p_jax.tune.table import (
     METRIC_COLUMNS,
     RESULTS_CSV,
@@ -184,9 +184,7 @@ def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None =
       ConfigError: one line naming the key, for an unknown key or parameter name (with the
         closest names), reversed bounds, bounds outside BOUNDS, an unknown method, a bad value.
     """
-    from bhr6p_jax import terrain as terrain_lib
     from bhr6p_jax.control.registry import NAMES as CONTROLLERS
-    from bhr6p_jax.sim import runner
 
     if not isinstance(data, Mapping):
         raise ConfigError("sweep: expected a mapping at the top level")
@@ -217,15 +215,7 @@ def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None =
     if not 0.0 < seconds <= 600.0:
         raise ConfigError(f"seconds: {format_g(seconds)} is outside (0, 600]")
     seed = integer(data.get("seed", 0), "seed", 0, 2**31 - 1)
-    terrain = data.get("terrain", "flat")
-    if not isinstance(terrain, str):
-        raise ConfigError(f"terrain: expected a name or a file, got {terrain!r}")
-    terrain = terrain_lib.resolve(terrain, base)
-    try:
-        runner.terrain_spec(terrain)
-    except ConfigError as err:
-        msg = str(err)
-        raise ConfigError(msg if msg.startswith("terrain") else f"terrain: {msg}") from None
+    terrain = terrain_field(data.get("terrain", "flat"), base)
     speed = number(data.get("speed_kmh", 4.09), "speed_kmh")
     objective = parse_objective(data.get("objective") or {})
     chunk = integer(data.get("chunk_worlds", 8), "chunk_worlds", 1, 1_000_000)

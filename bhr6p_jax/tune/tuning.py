@@ -21,7 +21,7 @@ import numpy as np
 
 from bhr6p_jax import config as config_lib
 from bhr6p_jax.errors import ConfigError
-from bhr6p_jax.tune.space import SORTED_PREFIX, Axis, format_g, integer, number, parse_axes, tunable_leaves
+from bhr6p_jax.tune.space import SORTED_PREFIX, Axis, format_g, integer, number, parse_axes, terrain_field, tunable_leaves
 from bhr6p_jax.tune.table import Objective, parse_objective
 
 
@@ -202,9 +202,6 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
 
     ``base`` is the file's folder: a terrain file it names is taken from there.
     """
-    from bhr6p_jax import terrain as terrain_lib
-    from bhr6p_jax.sim import runner
-
     if not isinstance(data, Mapping):
         raise ConfigError("tune: expected a mapping at the top level")
     for key in data:
@@ -221,15 +218,7 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
             raise ConfigError(f"parameters.{a.name}: gradient tuning needs a range {{low, high, scale}}, not a list")
         if a.low == a.high:
             raise ConfigError(f"parameters.{a.name}: an empty range (low = high) leaves nothing to tune")
-    terrain = data.get("terrain", "flat")
-    if not isinstance(terrain, str):
-        raise ConfigError(f"terrain: expected a name or a file, got {terrain!r}")
-    terrain = terrain_lib.resolve(terrain, base)
-    try:
-        runner.terrain_spec(terrain)
-    except ConfigError as err:
-        msg = str(err)
-        raise ConfigError(msg if msg.startswith("terrain") else f"terrain: {msg}") from None
+    terrain = terrain_field(data.get("terrain", "flat"), base)
     speed = number(data.get("speed_kmh", 4.09), "speed_kmh")
     iterations = integer(data.get("iterations", 20), "iterations", 1, 100_000)
     train = _worlds(data, "train", 8, 3.0, 100)
