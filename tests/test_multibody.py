@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 
 from bhr6p_jax.planning import GaitConfig, make_plan
 from bhr6p_jax.planning import multibody
@@ -47,7 +48,10 @@ def test_the_second_stage_puts_the_multibody_zmp_on_the_plan():
 WALK_TOL_RMS_M = 2e-3  # finite differences of float32 kinematics against C MuJoCo's momenta (1.1 mm seen)
 
 
-def _momentum_zmp_m(plan, dt_s):
+def _momentum_rates(plan, dt_s):
+    """C MuJoCo's whole-body CoM (T, 3), linear momentum rate P' (T, 3) and angular momentum rate
+    H' (T, 3) about the world origin over a plan's poses (rates by central differences), and the
+    robot's mass."""
     """ZMP of the planned motion from C MuJoCo's whole-body linear and angular momentum: with the
     robot's CoM c, momentum P and angular momentum H about the world origin,
     p_x = (M g c_x - H'_y) / (P'_z + M g), p_y = (M g c_y + H'_x) / (P'_z + M g)."""
@@ -67,6 +71,14 @@ def _momentum_zmp_m(plan, dt_s):
         c, p = d.subtree_com[root].copy(), mass * d.subtree_linvel[root]
         com.append(c), lin.append(p), ang.append(d.subtree_angmom[root] + np.cross(c, p))
     com, lin_rate, ang_rate = np.array(com), np.gradient(np.array(lin), dt_s, axis=0), np.gradient(np.array(ang), dt_s, axis=0)
+    return com, lin_rate, ang_rate, mass
+
+
+def _momentum_zmp_m(plan, dt_s):
+    """ZMP of the planned motion from C MuJoCo's whole-body linear and angular momentum: with the
+    robot's CoM c, momentum P and angular momentum H about the world origin,
+    p_x = (M g c_x - H'_y) / (P'_z + M g), p_y = (M g c_y + H'_x) / (P'_z + M g)."""
+    com, lin_rate, ang_rate, mass = _momentum_rates(plan, dt_s)
     fz = lin_rate[:, 2] + mass * multibody.GRAVITY_M_S2
     return np.stack([(mass * multibody.GRAVITY_M_S2 * com[:, 0] - ang_rate[:, 1]) / fz,
                      (mass * multibody.GRAVITY_M_S2 * com[:, 1] + ang_rate[:, 0]) / fz], axis=-1)
@@ -87,3 +99,19 @@ def test_a_walking_plans_zmp_matches_c_mujocos_momentum_balance():
     points = np.asarray(jnp.sum(lift[..., None] * r[..., :2] - (mass * r[..., 2])[..., None] * acc[..., :2], axis=1)
                         / jnp.sum(lift, axis=1)[:, None])
     assert np.sqrt(np.mean((points - reference)[walk][2:-2, 0] ** 2)) > 3 * WALK_TOL_RMS_M
+
+
+FORCE_TOL_RMS_N = 3.0  # second differences of float32 kinematics against C MuJoCo's momentum rate
+
+
+def test_a_walking_plans_horizontal_force_is_c_mujocos_momentum_rate():
+    plan = make_plan(GAIT, DURATION_S)
+    force = np.asarray(multibody.horizontal_force_n(plan.pelvis_pos_m, plan.ankle_pos_m, GAIT.control_dt_s))
+    _, lin_rate, _, mass = _momentum_rates(plan, GAIT.control_dt_s)
+    walk = np.asarray(plan.time_s) > GAIT.stand_s
+    err = (force - lin_rate[:, :2])[walk][2:-2]
+    np.testing.assert_array_less(np.sqrt(np.mean(err ** 2, axis=0)), FORCE_TOL_RMS_N)
+    # Not the cart table's M x_c'': the legs' accelerations are in it.
+    cart = mass * np.asarray(multibody._second_difference(plan.com_pos_m[:, :2], GAIT.control_dt_s))
+    assert np.sqrt(np.mean((force - cart)[walk][2:-2, 0] ** 2)) > 10 * FORCE_TOL_RMS_N
+    assert multibody.robot_mass_kg() == pytest.approx(mass)

@@ -24,7 +24,7 @@ from bhr6p_jax.planning import (
 )
 from bhr6p_jax.planning.footsteps import footprint_x_m, n_steps_for
 from bhr6p_jax.planning.gait import LEG_REACH_M
-from bhr6p_jax.robot.constants import HIP_OFFSET_PELVIS, SHANK_LENGTH_M, THIGH_LENGTH_M
+from bhr6p_jax.robot.constants import ANKLE_TO_SOLE_M, HIP_OFFSET_PELVIS, SHANK_LENGTH_M, THIGH_LENGTH_M
 
 # Float32 JAX against float64 SciPy/NumPy.
 DARE_RTOL = 1e-3           # relative error of the Riccati solution (measured ~1e-4)
@@ -38,6 +38,7 @@ PREVIEW_ZMP_ATOL_M = 1e-3
 # ZMP of the planned CoM vs the reference, whole plan including the start.
 ZMP_TRACK_BOUND_M = 0.010
 SIGN_ERROR_MIN_ZMP_ERR_M = 0.1
+MIN_WALK_FORCE_RMS_N = 20.0  # a 4.09 km/h walk's horizontal ground force is tens of newtons
 CONSISTENCY_ATOL_M = 1e-4
 SPEEDS_KMH = (1.0, 3.0, 4.09)
 DURATION_S = 5.0
@@ -232,6 +233,44 @@ def test_wrench_sign_convention():
     both = desired_wrench(jnp.array([0.0, 0.0375]), ankles, jnp.ones(2), force)
     np.testing.assert_allclose(both[:, 0], [0.75 * force, 0.25 * force], rtol=1e-5)
     np.testing.assert_allclose(both[:, 1:], 0.0, atol=1e-6)
+
+
+def test_wrench_with_the_horizontal_force_puts_the_sole_pressure_on_the_zmp():
+    """With a horizontal ground force the ankle torques gain its moment at the sole, so the centre
+    of pressure on the sole (ANKLE_TO_SOLE_M below the ankle, where ``sim.engine.measured_zmp``
+    takes it) is the ZMP asked for; without it, it is off by h F / F_z."""
+    h = ANKLE_TO_SOLE_M
+    ankles = jnp.array([[0.1, 0.075], [-0.2, -0.075]])
+    force = MASS_KG * GRAVITY_M_S2
+    f_xy = jnp.array([120.0, -40.0])
+    for support, zmp in ((jnp.array([1.0, 0.0]), jnp.array([0.13, 0.08])),
+                         (jnp.ones(2), jnp.array([-0.02, 0.01]))):
+        w = np.asarray(desired_wrench(zmp, ankles, support, force, f_xy))
+        share = w[:, 0] / w[:, 0].sum()
+        fx, fy = share * float(f_xy[0]), share * float(f_xy[1])
+        px = np.sum(np.asarray(ankles)[:, 0] * w[:, 0] - w[:, 1] - h * fx) / w[:, 0].sum()
+        py = np.sum(np.asarray(ankles)[:, 1] * w[:, 0] + w[:, 2] - h * fy) / w[:, 0].sum()
+        np.testing.assert_allclose([px, py], np.asarray(zmp), atol=1e-6)
+        plain = np.asarray(desired_wrench(zmp, ankles, support, force))
+        np.testing.assert_allclose(w[:, 1] - plain[:, 1], -h * fx, atol=1e-4)
+        np.testing.assert_allclose(w[:, 2] - plain[:, 2], h * fy, atol=1e-4)
+
+
+def test_plan_wrench_carries_the_horizontal_force_when_asked():
+    """``shear_torque``: F^d's torques carry the moment of the plan's horizontal force, and the
+    option off leaves F^d as it was."""
+    gait = GaitConfig(speed_kmh=4.09, shear_torque=True)
+    plan = make_plan(gait, 2.0)
+    off = make_plan(GaitConfig(speed_kmh=4.09), 2.0)
+    assert np.all(np.asarray(off.force_xy_n) == 0.0)
+    walk = np.asarray(plan.time_s) > gait.stand_s + 0.4
+    f = np.asarray(plan.force_xy_n)[walk]
+    assert np.sqrt(np.mean(f[:, 0] ** 2)) > MIN_WALK_FORCE_RMS_N  # tests/test_multibody.py checks its value
+    share = np.asarray(plan.wrench_des[..., 0] / plan.wrench_des[..., 0].sum(-1, keepdims=True))[walk]
+    np.testing.assert_allclose(np.asarray(plan.wrench_des[..., 1] - off.wrench_des[..., 1])[walk],
+                               -ANKLE_TO_SOLE_M * share * f[:, None, 0], atol=1e-3)
+    with pytest.raises(ValueError, match="shear_torque must be true or false"):
+        GaitConfig(shear_torque=1).validate()
 
 
 # ---------------------------------------------------------------------------

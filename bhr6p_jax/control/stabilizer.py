@@ -530,7 +530,9 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         zmp_shift = jnp.clip(dc.gain * xi, -lim, lim)
         total_fz = jnp.sum(obs.wrench_des[:, 0]).astype(dtype)
         zmp_des = jnp.asarray(plan_t.zmp_plan_m, dtype) + zmp_shift
-        wrench_des = desired_wrench(zmp_des, ankle_plan[:, :2], support, total_fz).astype(obs.wrench_des.dtype)
+        # with ``GaitConfig.shear_torque`` the plan's horizontal force keeps its moment at the soles
+        force_xy = jnp.asarray(plan_t.force_xy_n, dtype)  # zeros without it
+        wrench_des = desired_wrench(zmp_des, ankle_plan[:, :2], support, total_fz, force_xy).astype(obs.wrench_des.dtype)
     else:
         share = state.load_share
 

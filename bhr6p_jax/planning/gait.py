@@ -83,6 +83,13 @@ class GaitConfig:
       multibody_passes: passes of the preview servo's second stage on the gap
         between the cart-table and the multibody ZMP of the planned motion
         (:mod:`bhr6p_jax.planning.multibody`); 0 plans on the cart table alone.
+      shear_torque: F^d's ankle torques include the moment, at the sole 0.112 m below
+        the ankle, of the planned motion's horizontal ground force (the bodies'
+        momentum rate, the swing leg's included): ``tau_y -= h F_x``, ``tau_x += h F_y``
+        (:func:`bhr6p_jax.planning.wrench.desired_wrench`).  Without it the ankle
+        torque that puts the centre of pressure on the planned ZMP is that of a force
+        at ankle height.  Off by default: it lowered the flat walk's peaks but not its
+        ZMP error, and raised Fig. 10's (``benchmarks/RESULTS.md``).
     """
 
     speed_kmh: float = 3.0
@@ -105,6 +112,7 @@ class GaitConfig:
     swing_travel_start: float = 0.0
     swing_travel_end: float = 1.0
     multibody_passes: int = 0
+    shear_torque: bool = False
 
     # -- derived static quantities (Python numbers) --------------------------
     @property
@@ -157,6 +165,10 @@ class GaitConfig:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if field.name == "swing_shape":
+                continue
+            if field.type in (bool, "bool"):
+                if not isinstance(value, bool):
+                    raise ValueError(f"GaitConfig.{field.name} must be true or false, got {value!r}")
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"GaitConfig.{field.name} must be a finite number, got {value!r}")

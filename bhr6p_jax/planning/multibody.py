@@ -108,3 +108,19 @@ def multibody_zmp_m(pelvis_pos_m, ankle_pos_m, dt_s):
     spin_rate = jnp.gradient(spin_angular_momentum(rot, inertia.astype(r.dtype), dt_s), dt_s, axis=0)
     num = num + jnp.stack([-spin_rate[:, 1], spin_rate[:, 0]], axis=-1)
     return num / jnp.sum(lift, axis=1)[:, None]
+
+
+def horizontal_force_n(pelvis_pos_m, ankle_pos_m, dt_s):
+    """(T, 2) horizontal ground reaction of the planned motion, sum_i m_i [x_i'', y_i''] [N]:
+    the force the soles must pass for the bodies to move as planned, the swinging leg's
+    acceleration and braking included."""
+    _, _, mass, _ = _robot()
+    r = body_com_positions_m(pelvis_pos_m, ankle_pos_m)
+    acc = _second_difference(r, dt_s)
+    return jnp.sum(mass.astype(r.dtype)[None, :, None] * acc[..., :2], axis=1)
+
+
+def robot_mass_kg():
+    """Mass of the robot model [kg]."""
+    return float(_mj_model().body_mass.sum())
+

@@ -25,7 +25,7 @@ import numpy as np
 
 from bhr6p_jax.planning.footsteps import footprint_x_m, n_steps_for, zmp_reference_m
 from bhr6p_jax.planning.gait import ANKLE_HEIGHT_M, GaitConfig, timeline
-from bhr6p_jax.planning.multibody import multibody_zmp_m
+from bhr6p_jax.planning.multibody import horizontal_force_n, multibody_zmp_m, robot_mass_kg
 from bhr6p_jax.planning.preview import cart_table, preview_control, preview_gains
 from bhr6p_jax.planning.swing import ankle_trajectory
 from bhr6p_jax.planning.wrench import desired_wrench, total_vertical_force_n
@@ -51,6 +51,8 @@ class Plan(NamedTuple):
       on the foot about the ankle point, world-aligned.
     support (T, 2): 1.0 where the foot is planned in contact.
     swing_phase (T, 2): swing phase in [0, 1) during swing, 0 in stance.
+    force_xy_n (T, 2): the horizontal ground reaction of the planned motion that F^d's
+      torques account for (``GaitConfig.shear_torque``); zeros without it.
 
     A swing covers the samples with phase 0, 1/n, ..., (n - 1)/n (n =
     gait.n_single): support is 0 from the lift-off sample (H = 0 there) on,
@@ -69,6 +71,7 @@ class Plan(NamedTuple):
     wrench_des: jnp.ndarray
     support: jnp.ndarray
     swing_phase: jnp.ndarray
+    force_xy_n: jnp.ndarray
 
 
 def make_plan(gait: GaitConfig, duration_s: float, mass_kg=DEFAULT_MASS_KG, speed_kmh=None) -> Plan:
@@ -107,7 +110,6 @@ def _make_plan(gait: GaitConfig, duration_s: float, mass_kg, speed_m_s) -> Plan:
     tl_out = tl._replace(**{name: v[:n_out] for name, v in tl._asdict().items()})
     ankle_xy, height, support, phase = ankle_trajectory(gait, tl_out, fx)
     force = total_vertical_force_n(mass_kg)
-    wrench = desired_wrench(zmp_plan, ankle_xy, support, force)
 
     com_xy, vel_xy = com_state[:, 0], com_state[:, 1]
     ones, zeros = jnp.ones((n_out, 1)), jnp.zeros((n_out, 1))
@@ -121,18 +123,24 @@ def _make_plan(gait: GaitConfig, duration_s: float, mass_kg, speed_m_s) -> Plan:
         gap = zmp_plan - multibody_zmp_m(pelvis, ankle, gait.control_dt_s)
         d_state, _ = preview_control(gains, model, gap, n_out, n_before=gait.n_preview)
         com_xy, vel_xy = com_xy + d_state[:, 0], vel_xy + d_state[:, 1]
+    pelvis = jnp.concatenate([com_xy - offset, gait.pelvis_height_m * ones], axis=-1)
+    if gait.shear_torque:
+        force_xy = horizontal_force_n(pelvis, ankle, gait.control_dt_s) * (mass_kg / robot_mass_kg())
+    else:
+        force_xy = jnp.zeros((n_out, 2))
+    wrench = desired_wrench(zmp_plan, ankle_xy, support, force, force_xy if gait.shear_torque else None)
+    # (without the option F^d is computed as before, bit for bit)
     return Plan(
         time_s=jnp.asarray(np.arange(n_out) * gait.control_dt_s, float),
         com_pos_m=jnp.concatenate([com_xy, gait.com_height_m * ones], axis=-1),
         com_vel_m_s=jnp.concatenate([vel_xy, zeros], axis=-1),
         zmp_ref_m=zmp_ref[:n_out],
         zmp_plan_m=zmp_plan,
-        pelvis_pos_m=jnp.concatenate(
-            [com_xy - offset, gait.pelvis_height_m * ones], axis=-1
-        ),
+        pelvis_pos_m=pelvis,
         ankle_pos_m=ankle,
         ankle_height_m=height,
         wrench_des=wrench,
         support=support,
         swing_phase=phase,
+        force_xy_n=force_xy,
     )

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 
 from bhr6p_jax.planning.preview import GRAVITY_M_S2
 from bhr6p_jax.planning.gait import LEFT, RIGHT
+from bhr6p_jax.robot.constants import ANKLE_TO_SOLE_M
 
 
 def support_split(zmp_m, ankle_xy_m, support):
@@ -35,8 +36,14 @@ def support_split(zmp_m, ankle_xy_m, support):
     return jnp.where(double, alpha, support[..., RIGHT])
 
 
-def desired_wrench(zmp_m, ankle_xy_m, support, total_force_n):
+def desired_wrench(zmp_m, ankle_xy_m, support, total_force_n, horizontal_force_n=None):
     """F^d (..., 2, 3) = [Fz_n, tau_y_nm, tau_x_nm] per [left, right].
+
+    With ``horizontal_force_n`` (..., 2), the ground's horizontal reaction, split between the
+    feet like the vertical one, each foot's torque about its ankle gains the moment of its
+    share at the sole, ``h`` = ``ANKLE_TO_SOLE_M`` below: ``tau_y -= h F_x``, ``tau_x += h F_y``,
+    so that the centre of pressure on the sole, not a point at ankle height, is at ``cop_i``
+    (the ankle's force/torque sensor is ``h`` above the sole; ``sim.engine.measured_zmp``).
 
     Args:
       zmp_m (..., 2): planned ZMP.
@@ -51,6 +58,10 @@ def desired_wrench(zmp_m, ankle_xy_m, support, total_force_n):
     offset = zmp_m - ((1.0 - alpha)[..., None] * a_l + alpha[..., None] * a_r)
     tau_y = -offset[..., None, 0] * fz
     tau_x = offset[..., None, 1] * fz
+    if horizontal_force_n is not None:
+        f_xy = share[..., None] * horizontal_force_n[..., None, :]
+        tau_y = tau_y - ANKLE_TO_SOLE_M * f_xy[..., 0]
+        tau_x = tau_x + ANKLE_TO_SOLE_M * f_xy[..., 1]
     return jnp.stack([fz, tau_y, tau_x], axis=-1)
 
 

@@ -341,8 +341,13 @@ def make_rollout(
             zmp = measured_zmp(d, wrench6)
             # The planned ZMP placed on the feet where they really are: a robot
             # that drifted sideways is judged on balance, not on its heading.
+            # F^d's torques include the moment of the planned horizontal force at the sole
+            # (``GaitConfig.shear_torque``; zero without it), so that force goes in here too.
+            share_des = obs.wrench_des[:, 0] / jnp.maximum(jnp.sum(obs.wrench_des[:, 0]), 1e-6)
+            f_xy_des = share_des[:, None] * plan_t.force_xy_n[None, :]
             des6 = jnp.stack(
-                [jnp.zeros(2), jnp.zeros(2), obs.wrench_des[:, 0], obs.wrench_des[:, 2], obs.wrench_des[:, 1], jnp.zeros(2)],
+                [f_xy_des[:, 0], f_xy_des[:, 1], obs.wrench_des[:, 0], obs.wrench_des[:, 2], obs.wrench_des[:, 1],
+                 jnp.zeros(2)],
                 axis=-1,
             )
             zmp_des = measured_zmp(d, des6)
@@ -381,7 +386,11 @@ def make_rollout(
                     "zmp_ref_m": plan_t.zmp_ref_m,
                     "zmp_des_on_feet_m": zmp_des,
                     "wrench": true_wrench,
+                    # the ground's force on each foot in its frame: its horizontal part's moment
+                    # at the sole is part of the measured ZMP
+                    "force_n": wrench6[:, :3],
                     "wrench_des": obs.wrench_des,
+                    "force_xy_des_n": f_xy_des,
                     "joint_ref_rad": q_ref,
                     # the measured leg joints: with the pelvis pose, the robot's whole pose (a
                     # video of a fall shows the legs as they were, not as they were told to be)
