@@ -34,6 +34,7 @@ STAND_HEIGHT_TOL_M = 0.005
 STAND_FOOT_SLIP_TOL_M = 1e-3
 WEIGHT_TOL_REL = 0.005  # sum of ground Fz vs m g while standing still
 WRENCH_VS_CONTACT_TOL = 0.05  # N and N m: ground_wrench vs summed contact forces, standing
+CONTACT_ZMP_TOL_M = 1e-4  # float32 MJX cfrc_ext against double-precision contact forces
 
 # Joint ranges sampled for the IK round trip: inside the limits, knee clear of full stretch.
 IK_Q_LOW = np.array([-0.6, -0.5, -2.0, 0.2, -1.0, -0.5])
@@ -262,6 +263,24 @@ def _contact_wrench_on_foot(model, data, leg):
         wrench[:3] += rot.T @ force
         wrench[3:] += rot.T @ np.cross(con.pos - origin, force)
     return wrench
+
+
+def test_contact_zmp_is_the_pressure_centre_of_the_contact_forces(model, stand_run):
+    """``sim.engine.contact_zmp`` (from MJX's ``cfrc_ext``) against the centre of pressure of C
+    MuJoCo's contact forces on the soles, each foot's on its sole plane."""
+    from bhr6p_jax.sim.engine import contact_zmp
+
+    data = stand_run["data"]
+    num, fz_tot = np.zeros(2), 0.0
+    for leg in range(2):
+        w = _contact_wrench_on_foot(model, data, leg)
+        rot, a = data.site_xmat[rc.FT_SITE_IDS[leg]].reshape(3, 3), data.site_xpos[rc.FT_SITE_IDS[leg]]
+        f_w, t_w = rot @ w[:3], rot @ w[3:]
+        h = rc.ANKLE_TO_SOLE_M
+        num += np.array([a[0] * f_w[2] - t_w[1] - h * f_w[0], a[1] * f_w[2] + t_w[0] - h * f_w[1]])
+        fz_tot += f_w[2]
+    zmp = np.asarray(contact_zmp(mjx.put_data(model, data)))
+    np.testing.assert_allclose(zmp, num / fz_tot, atol=CONTACT_ZMP_TOL_M)
 
 
 def test_ground_wrench_sign_and_weight(model, stand_run):

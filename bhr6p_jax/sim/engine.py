@@ -217,6 +217,33 @@ def measured_zmp(d: mjx.Data, wrench6):
     return num / jnp.maximum(fz_tot, 1e-3)
 
 
+def contact_zmp(d: mjx.Data):
+    """ZMP (world x, y) of the ground's contact forces on both feet (``d.cfrc_ext``).
+
+    Each foot's centre of pressure is taken on its sole plane (``ANKLE_TO_SOLE_M`` below its
+    ankle point) and the ZMP is their Fz-weighted mean, as in :func:`measured_zmp`.  The
+    force/torque sensors read a swinging foot's own inertia too (``kin.ground_wrench``): lifted
+    and set down in a tenth of a second, its 1.5 kg reads tens of newtons that no ground
+    carries, and counted as load that moves :func:`measured_zmp` by centimetres.  This is the
+    ZMP the ground has, which the walk is judged by.
+    """
+    num = jnp.zeros(2)
+    fz_tot = 0.0
+    for leg in range(2):
+        body = int(rc.FOOT_BODY_IDS[leg])
+        # [torque, force] about the robot's centre of mass; MJX 3.17 keeps it with its JAX
+        # implementation's data (reading it from ``Data`` itself is deprecated there)
+        frc = d._impl.cfrc_ext[body]
+        tau_o, f = frc[:3], frc[3:]
+        o = d.subtree_com[rc.PELVIS_BODY_ID]
+        z_sole = d.site_xpos[rc.FT_SITE_IDS[leg]][2] - rc.ANKLE_TO_SOLE_M
+        px = o[0] * f[2] - tau_o[1] - (o[2] - z_sole) * f[0]
+        py = o[1] * f[2] + tau_o[0] - (o[2] - z_sole) * f[1]
+        num = num + jnp.where(f[2] > 0.0, jnp.array([px, py]), 0.0)
+        fz_tot = fz_tot + jnp.maximum(f[2], 0.0)
+    return num / jnp.maximum(fz_tot, 1e-3)
+
+
 def _ctrl(ctrl, q_ref):
     """Joint references (2, 6) into the servo control vector."""
     return ctrl.at[jnp.asarray(rc.LEG_ACTUATOR_IDS)].set(q_ref)
@@ -383,6 +410,7 @@ def make_rollout(
                     "com_pos_m": d.subtree_com[rc.PELVIS_BODY_ID],
                     "ankle_pos_m": jnp.stack([d.site_xpos[s] for s in rc.FT_SITE_IDS]),
                     "zmp_m": zmp,
+                    "zmp_contact_m": contact_zmp(d),
                     "zmp_ref_m": plan_t.zmp_ref_m,
                     "zmp_des_on_feet_m": zmp_des,
                     "wrench": true_wrench,
