@@ -222,10 +222,10 @@ def contact_zmp(d: mjx.Data):
 
     Each foot's centre of pressure is taken on its sole plane (``ANKLE_TO_SOLE_M`` below its
     ankle point) and the ZMP is their Fz-weighted mean, as in :func:`measured_zmp`.  The
-    force/torque sensors read a swinging foot's own inertia too (``kin.ground_wrench``): lifted
-    and set down in a tenth of a second, its 1.5 kg reads tens of newtons that no ground
-    carries, and counted as load that moves :func:`measured_zmp` by centimetres.  This is the
-    ZMP the ground has, which the walk is judged by.
+    metrics use :func:`measured_zmp`, the ZMP a robot's force/torque sensors give, and those
+    also read a swinging foot's own inertia (``kin.ground_wrench``), which no ground carries.
+    This is the ground's own ZMP, traced beside it so that the difference can be seen
+    (``benchmarks/RESULTS.md``, "What the flat ZMP error is not").
     """
     num = jnp.zeros(2)
     fz_tot = 0.0
