@@ -114,4 +114,4 @@ def test_a_walking_plans_horizontal_force_is_c_mujocos_momentum_rate():
     # Not the cart table's M x_c'': the legs' accelerations are in it.
     cart = mass * np.asarray(multibody._second_difference(plan.com_pos_m[:, :2], GAIT.control_dt_s))
     assert np.sqrt(np.mean((force - cart)[walk][2:-2, 0] ** 2)) > 10 * FORCE_TOL_RMS_N
-    assert multibody.robot_mass_kg() == pytest.approx(mass)
+    assert rc.TOTAL_MASS_KG == pytest.approx(mass)

@@ -119,8 +119,3 @@ def horizontal_force_n(pelvis_pos_m, ankle_pos_m, dt_s):
     acc = _second_difference(r, dt_s)
     return jnp.sum(mass.astype(r.dtype)[None, :, None] * acc[..., :2], axis=1)
 
-
-def robot_mass_kg():
-    """Mass of the robot model [kg]."""
-    return float(_mj_model().body_mass.sum())
-

@@ -25,10 +25,11 @@ import numpy as np
 
 from bhr6p_jax.planning.footsteps import footprint_x_m, n_steps_for, zmp_reference_m
 from bhr6p_jax.planning.gait import ANKLE_HEIGHT_M, GaitConfig, timeline
-from bhr6p_jax.planning.multibody import horizontal_force_n, multibody_zmp_m, robot_mass_kg
+from bhr6p_jax.planning.multibody import horizontal_force_n, multibody_zmp_m
 from bhr6p_jax.planning.preview import cart_table, preview_control, preview_gains
 from bhr6p_jax.planning.swing import ankle_trajectory
 from bhr6p_jax.planning.wrench import desired_wrench, total_vertical_force_n
+from bhr6p_jax.robot.constants import TOTAL_MASS_KG
 
 DEFAULT_MASS_KG = 45.0
 
@@ -125,11 +126,10 @@ def _make_plan(gait: GaitConfig, duration_s: float, mass_kg, speed_m_s) -> Plan:
         com_xy, vel_xy = com_xy + d_state[:, 0], vel_xy + d_state[:, 1]
     pelvis = jnp.concatenate([com_xy - offset, gait.pelvis_height_m * ones], axis=-1)
     if gait.shear_torque:
-        force_xy = horizontal_force_n(pelvis, ankle, gait.control_dt_s) * (mass_kg / robot_mass_kg())
+        force_xy = horizontal_force_n(pelvis, ankle, gait.control_dt_s) * (mass_kg / TOTAL_MASS_KG)
     else:
         force_xy = jnp.zeros((n_out, 2))
-    wrench = desired_wrench(zmp_plan, ankle_xy, support, force, force_xy if gait.shear_torque else None)
-    # (without the option F^d is computed as before, bit for bit)
+    wrench = desired_wrench(zmp_plan, ankle_xy, support, force, force_xy)
     return Plan(
         time_s=jnp.asarray(np.arange(n_out) * gait.control_dt_s, float),
         com_pos_m=jnp.concatenate([com_xy, gait.com_height_m * ones], axis=-1),

@@ -414,8 +414,8 @@ def make_rollout(
                     "zmp_ref_m": plan_t.zmp_ref_m,
                     "zmp_des_on_feet_m": zmp_des,
                     "wrench": true_wrench,
-                    # the ground's force on each foot in its frame: its horizontal part's moment
-                    # at the sole is part of the measured ZMP
+                    # the ground's force on each foot in its frame, whose horizontal part
+                    # measured_zmp takes at the sole: the zmp_m traced above needs it to be read
                     "force_n": wrench6[:, :3],
                     "wrench_des": obs.wrench_des,
                     "force_xy_des_n": f_xy_des,
