@@ -231,6 +231,42 @@ def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
                                rtol=1e-5)
 
 
+def test_foot_damping_turns_a_standing_foot_with_its_torque_error_beyond_the_dead_band():
+    """A standing foot whose ankle torque misses F^d's by more than ``dead_band_m`` times its
+    load: its reference tilt integrates the excess at ``gain_rad_per_nm_s`` (less the return),
+    in Compliance's sense; a torque error inside the band turns nothing, and at lift-off the
+    tilt leaves with the foot's reference (the swing starts from it) and the integral restarts."""
+    fd = st.FootDampingConfig(on=True, gain_rad_per_nm_s=0.01, return_s=1.0, limit_rad=0.25, dead_band_m=0.03)
+    cfg = st.StabilizerConfig(dcm=st.DcmConfig(on=False), force_difference=st.ForceDifferenceConfig(on=False),
+                              torque_filter_s=0.0, foot_damping=fd)
+    plan_t = _plan_at(10)
+    fz = 220.0
+    wrench_des = jnp.zeros((2, 3)).at[:, 0].set(fz)
+    torque = jnp.array([[5.0, 0.0], [15.0, -12.0]], jnp.float32)  # right beyond the 6.6 N m band, left inside
+    obs = _obs(plan_t, _joints(plan_t), (fz, fz), wrench_des=wrench_des)
+    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(torque))
+    step = jax.jit(lambda c, s: st.stabilizer_step(c, s, obs, plan_t, DT_S), static_argnums=0)
+    off = dataclasses_replace(cfg, foot_damping=st.FootDampingConfig(on=False))
+    state, state_off, d = st.stabilizer_init(), st.stabilizer_init(), np.zeros(2)
+    excess = np.array([15.0 - 0.03 * fz, -(12.0 - 0.03 * fz)])
+    for _ in range(40):
+        corr, state = step(cfg, state)
+        corr_off, state_off = step(off, state_off)
+        d = d + DT_S * (0.01 * excess - d / 1.0)
+    added = np.asarray(corr.foot_tilt_rad - corr_off.foot_tilt_rad)
+    np.testing.assert_allclose(added[1], d, rtol=1e-3)
+    assert not np.any(added[0])
+    np.testing.assert_array_equal(np.asarray(state_off.damping_tilt_rad), 0.0)
+    # Lift-off of the right foot (its planned swing starts): the tilt goes into its lift-off reference.
+    k_lift = _first((PLAN.support[:, 1] < 0.5) & (PLAN.swing_phase[:, 1] < 0.25))
+    assert k_lift > 0
+    lift_t = _plan_at(k_lift)
+    corr, lifted = st.stabilizer_step(cfg, state, obs._replace(support_planned=lift_t.support), lift_t, DT_S)
+    assert not np.any(np.asarray(lifted.damping_tilt_rad[1]))
+    np.testing.assert_allclose(np.asarray(lifted.liftoff_tilt_rad[1] - state.ground_tilt_rad[1]),
+                               np.asarray(state.damping_tilt_rad[1]), rtol=1e-6)
+
+
 def test_off_changes_nothing():
     plan_t = _plan_at(10)
     obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
@@ -246,6 +282,7 @@ def test_off_changes_nothing():
     ("terrain.release_force_n", 500.0, "engine.stabilizer.terrain: release_force_n"),
     ("force_difference.relax_s", 0.0, "engine.stabilizer.force_difference: relax_s"),
     ("torque_filter_s", 0.5, "engine.stabilizer: torque_filter_s: must lie in [0, 0.1] s"),
+    ("foot_damping.dead_band_m", -0.01, "engine.stabilizer.foot_damping: dead_band_m"),
 ])
 def test_bad_settings_are_one_line_errors(key, value, needle):
     *section, name = key.split(".")

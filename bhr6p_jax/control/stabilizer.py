@@ -56,6 +56,21 @@ double support, ``dz_dot = ((F_L - F_R) - (F_L^d - F_R^d)) / damping - dz / rela
 applied as ``+dz/2`` to the left ankle's height and ``-dz/2`` to the right's:
 the leg that carries more than its share is shortened.
 
+**Foot damping** (``foot_damping``, the foot damping control of hrpsys-base's Stabilizer and
+of Caron et al. 2019).  Compliance, the paper's, holds a standing foot to its reference with a
+spring: a torque error of 40 N m turns it about 4 deg and no further.  A foot that stands on
+one edge of its sole (its heel, its toe, or a stair's edge under it) with the desired centre of
+pressure far from that edge stays on it, and the ZMP it cannot reach sends the trunk over: on
+Table II's stairs a foot landed toe-up after the one across a stair's edge rolled back onto its
+heel and the trunk pitched back until the robot fell (``benchmarks/RESULTS.md``).  Once a
+stance's latch window has passed, the torque error beyond a dead band of ``dead_band_m`` times
+the vertical force is integrated into the foot's reference tilt,
+``d_dot = gain * (tau - tau^d)_beyond_band - d / return_s`` (clipped to ``limit_rad``), in
+Compliance's sense, so such a foot turns on until its sole meets the ground and the centre of
+pressure can go where F^d puts it.  The dead band leaves the swing's reaction on flat ground,
+a few centimetres of centre-of-pressure error, to Compliance.  A foot leaves the ground with
+the tilt in its reference (the swing starts from it).
+
 **Torque low-pass** (``torque_filter_s``, ``torque_filter_after_latch``).  The
 hierarchy reads the ankle torques through a first-order low-pass once a stance's
 latch window has passed; the vertical force, and the torques of a landing, it reads
@@ -225,6 +240,33 @@ class AttitudeConfig:
 
 
 @dataclass(frozen=True)
+class FootDampingConfig:
+    """Foot damping beyond the latch (module docstring).
+
+    gain_rad_per_nm_s: tilt rate per N m of ankle-torque error beyond the dead band [rad/(N m s)].
+    return_s: time constant of the tilt's return toward the latched ground [s].
+    limit_rad: bound on the added tilt [rad].
+    dead_band_m: the centre-of-pressure error (torque error over the vertical force) that is
+      left to Compliance [m].
+    It acts only with ``terrain`` on: it turns the reference that block gives a standing foot.
+    """
+
+    on: bool = True
+    gain_rad_per_nm_s: float = 0.01
+    return_s: float = 1.0
+    limit_rad: float = 0.25
+    dead_band_m: float = 0.03
+
+    def validate(self):
+        _check("gain_rad_per_nm_s", 0.0 <= self.gain_rad_per_nm_s <= 0.1,
+               f"must lie in [0, 0.1] rad/(N m s), got {self.gain_rad_per_nm_s}")
+        _check("return_s", 0.01 <= self.return_s <= 100.0, f"must lie in [0.01, 100] s, got {self.return_s}")
+        _check("limit_rad", 0.0 <= self.limit_rad <= 0.5, f"must lie in [0, 0.5] rad, got {self.limit_rad}")
+        _check("dead_band_m", 0.0 <= self.dead_band_m <= 0.2, f"must lie in [0, 0.2] m, got {self.dead_band_m}")
+        return self
+
+
+@dataclass(frozen=True)
 class StabilizerConfig:
     """Static settings of the stabilizer (hashable; a change recompiles).
 
@@ -240,12 +282,13 @@ class StabilizerConfig:
     dcm: DcmConfig = field(default_factory=DcmConfig)
     force_difference: ForceDifferenceConfig = field(default_factory=ForceDifferenceConfig)
     attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
+    foot_damping: FootDampingConfig = field(default_factory=FootDampingConfig)
     com_height_m: float = 0.7
     torque_filter_s: float = 0.012
     torque_filter_after_latch: bool = True
 
     def validate(self) -> "StabilizerConfig":
-        for name in ("terrain", "dcm", "force_difference", "attitude"):
+        for name in ("terrain", "dcm", "force_difference", "attitude", "foot_damping"):
             try:
                 getattr(self, name).validate()
             except ValueError as err:
@@ -272,6 +315,10 @@ class StabilizerConfig:
     def attitude_on(self) -> bool:
         return self.on and self.attitude.on
 
+    @property
+    def foot_damping_on(self) -> bool:
+        return self.on and self.terrain.on and self.foot_damping.on
+
 
 OFF = StabilizerConfig(on=False)
 
@@ -296,6 +343,7 @@ class StabilizerState(NamedTuple):
     load_share: jnp.ndarray  # (2,) low-passed share of the vertical load on each foot
     attitude_rad: jnp.ndarray  # (2,) the trunk attitude correction c, [pitch, roll]
     torque_nm: jnp.ndarray  # (2, 2) the low-passed ankle torques [tau_y, tau_x] the hierarchy reads
+    damping_tilt_rad: jnp.ndarray  # (2, 2) the foot damping's added [pitch, roll] of each foot
 
 
 def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
@@ -308,7 +356,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         swing_imu_weight=z2, com_error_m=jnp.zeros((2,), dtype), com_rate_m_s=jnp.zeros((2,), dtype),
         foot_error_m=z22,
         force_difference_m=jnp.zeros((), dtype), offset_m=z2, load_share=jnp.full((N_LEGS,), 0.5, dtype),
-        attitude_rad=jnp.zeros((2,), dtype), torque_nm=z22,
+        attitude_rad=jnp.zeros((2,), dtype), torque_nm=z22, damping_tilt_rad=z22,
     )
 
 
@@ -412,7 +460,8 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     # control rate that pounded the foot onto the step (``benchmarks/RESULTS.md``).
     landed = contact_s > 0.0
     ground_z, ground_tilt, seek = state.ground_z_m, state.ground_tilt_rad, state.seek_m
-    liftoff_tilt = jnp.where((was & ~now)[:, None], ground_tilt, state.liftoff_tilt_rad)
+    # A foot leaves with its reference as it stood (with the foot damping's tilt on it).
+    liftoff_tilt = jnp.where((was & ~now)[:, None], ground_tilt + state.damping_tilt_rad, state.liftoff_tilt_rad)
     if cfg.terrain_on:
         # The other foot is the height anchor, only while it stands on a ground measured in its
         # own stance: a foot still landing would pass its own reading's error on.
@@ -564,6 +613,19 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
             read = jnp.where((contact_s > tcfg.latch_s)[:, None], torque, raw)
     wrench_read = jnp.concatenate([obs.wrench[:, :1], read.astype(obs.wrench.dtype)], axis=-1)
 
+    # ---- foot damping beyond the latch -------------------------------------------------------
+    damping_tilt = state.damping_tilt_rad
+    if cfg.foot_damping_on:
+        fd = cfg.foot_damping
+        err = torque - wrench_des[:, 1:].astype(dtype)
+        band = fd.dead_band_m * jnp.maximum(fz, 0.0)[:, None]
+        err = jnp.sign(err) * jnp.maximum(jnp.abs(err) - band, 0.0)
+        active = (now & (contact_s > tcfg.latch_s))[:, None]
+        rate = jnp.where(active, fd.gain_rad_per_nm_s * err, 0.0) - damping_tilt / fd.return_s
+        damping_tilt = jnp.clip(damping_tilt + dt_s * rate, -fd.limit_rad, fd.limit_rad)
+        damping_tilt = jnp.where(landed[:, None], damping_tilt, 0.0)
+        tilt_ref = tilt_ref + damping_tilt
+
     w = w_imu[:, None]
     corr = Correction(
         wrench_des=wrench_des,
@@ -581,6 +643,6 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         pelvis_vz_m_s=pelvis_vz, pelvis_target_m=pelvis_target, swing_imu_weight=w_imu,
         com_error_m=com_err, com_rate_m_s=com_rate, foot_error_m=foot_err, force_difference_m=fdiff,
         offset_m=offset_now,
-        load_share=share, attitude_rad=attitude, torque_nm=torque,
+        load_share=share, attitude_rad=attitude, torque_nm=torque, damping_tilt_rad=damping_tilt,
     )
     return corr, new_state
