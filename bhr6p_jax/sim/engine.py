@@ -194,21 +194,15 @@ def _observe(d: mjx.Data, plan_t, weight_n, noise, readings: randomize_lib.Readi
     return obs, wrench6
 
 
-def measured_zmp(d: mjx.Data, wrench6):
-    """ZMP of both feet together from per-foot wrenches (2, 6) in the foot frames (world x, y).
-
-    Each foot's wrench is rotated to the world and its centre of pressure taken
-    on that foot's sole plane; the ZMP is their Fz-weighted mean.
-    """
+def _sole_zmp(ankle_pos_m, force_w, torque_w):
+    """ZMP (world x, y) of both feet's world wrenches about their ankle points (2, 3) each: each
+    foot's centre of pressure on its sole plane (``ANKLE_TO_SOLE_M`` below the ankle), the ZMP
+    their Fz-weighted mean."""
     num = jnp.zeros(2)
     fz_tot = 0.0
+    h = rc.ANKLE_TO_SOLE_M
     for leg in range(2):
-        sid = rc.FT_SITE_IDS[leg]
-        rot = d.site_xmat[sid].reshape(3, 3)
-        f_w = rot @ wrench6[leg, :3]
-        t_w = rot @ wrench6[leg, 3:]
-        a = d.site_xpos[sid]
-        h = rc.ANKLE_TO_SOLE_M
+        a, f_w, t_w = ankle_pos_m[leg], force_w[leg], torque_w[leg]
         fz = jnp.maximum(f_w[2], 0.0)
         px = a[0] * f_w[2] - t_w[1] - h * f_w[0]
         py = a[1] * f_w[2] + t_w[0] - h * f_w[1]
@@ -217,31 +211,36 @@ def measured_zmp(d: mjx.Data, wrench6):
     return num / jnp.maximum(fz_tot, 1e-3)
 
 
+def measured_zmp(d: mjx.Data, wrench6):
+    """ZMP of both feet together from per-foot wrenches (2, 6) in the foot frames (world x, y).
+
+    Each foot's wrench is rotated to the world and its centre of pressure taken
+    on that foot's sole plane; the ZMP is their Fz-weighted mean.
+    """
+    rot = [d.site_xmat[rc.FT_SITE_IDS[leg]].reshape(3, 3) for leg in range(2)]
+    ankle = jnp.stack([d.site_xpos[rc.FT_SITE_IDS[leg]] for leg in range(2)])
+    force_w = jnp.stack([rot[leg] @ wrench6[leg, :3] for leg in range(2)])
+    torque_w = jnp.stack([rot[leg] @ wrench6[leg, 3:] for leg in range(2)])
+    return _sole_zmp(ankle, force_w, torque_w)
+
+
 def contact_zmp(d: mjx.Data):
     """ZMP (world x, y) of the ground's contact forces on both feet (``d.cfrc_ext``).
 
-    Each foot's centre of pressure is taken on its sole plane (``ANKLE_TO_SOLE_M`` below its
-    ankle point) and the ZMP is their Fz-weighted mean, as in :func:`measured_zmp`.  The
+    Each foot's centre of pressure is taken on its sole plane, as in :func:`measured_zmp`.  The
     metrics use :func:`measured_zmp`, the ZMP a robot's force/torque sensors give, and those
     also read a swinging foot's own inertia (``kin.ground_wrench``), which no ground carries.
     This is the ground's own ZMP, traced beside it so that the difference can be seen
     (``benchmarks/RESULTS.md``, "What the flat ZMP error is not").
     """
-    num = jnp.zeros(2)
-    fz_tot = 0.0
-    for leg in range(2):
-        body = int(rc.FOOT_BODY_IDS[leg])
-        # [torque, force] about the robot's centre of mass; MJX 3.17 keeps it with its JAX
-        # implementation's data (reading it from ``Data`` itself is deprecated there)
-        frc = d._impl.cfrc_ext[body]
-        tau_o, f = frc[:3], frc[3:]
-        o = d.subtree_com[rc.PELVIS_BODY_ID]
-        z_sole = d.site_xpos[rc.FT_SITE_IDS[leg]][2] - rc.ANKLE_TO_SOLE_M
-        px = o[0] * f[2] - tau_o[1] - (o[2] - z_sole) * f[0]
-        py = o[1] * f[2] + tau_o[0] - (o[2] - z_sole) * f[1]
-        num = num + jnp.where(f[2] > 0.0, jnp.array([px, py]), 0.0)
-        fz_tot = fz_tot + jnp.maximum(f[2], 0.0)
-    return num / jnp.maximum(fz_tot, 1e-3)
+    # [torque, force] about the robot's centre of mass; MJX 3.17 keeps it with its JAX
+    # implementation's data (reading it from ``Data`` itself is deprecated there)
+    frc = jnp.stack([d._impl.cfrc_ext[int(rc.FOOT_BODY_IDS[leg])] for leg in range(2)])
+    ankle = jnp.stack([d.site_xpos[rc.FT_SITE_IDS[leg]] for leg in range(2)])
+    com = d.subtree_com[rc.PELVIS_BODY_ID]
+    force_w = frc[:, 3:]
+    torque_w = frc[:, :3] + jnp.cross(com[None, :] - ankle, force_w)  # moved to the ankle points
+    return _sole_zmp(ankle, force_w, torque_w)
 
 
 def _ctrl(ctrl, q_ref):
@@ -414,8 +413,8 @@ def make_rollout(
                     "zmp_ref_m": plan_t.zmp_ref_m,
                     "zmp_des_on_feet_m": zmp_des,
                     "wrench": true_wrench,
-                    # the ground's force on each foot in its frame, whose horizontal part
-                    # measured_zmp takes at the sole: the zmp_m traced above needs it to be read
+                    # the ground's force on each foot in its frame: measured_zmp takes its
+                    # horizontal part at the sole, so reading zmp_m needs it
                     "force_n": wrench6[:, :3],
                     "wrench_des": obs.wrench_des,
                     "force_xy_des_n": f_xy_des,
