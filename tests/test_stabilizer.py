@@ -267,6 +267,61 @@ def test_foot_damping_turns_a_standing_foot_with_its_torque_error_beyond_the_dea
                                np.asarray(state.damping_tilt_rad[1]), rtol=1e-6)
 
 
+def _gains(**scales):
+    return st.default_stabilizer_gains()._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in scales.items()})
+
+
+def test_gain_multipliers_scale_each_loop_by_their_factor():
+    """``StabilizerGains`` (traced, the tuner's and sweeps' handle on the stabilizer): all ones
+    give the configured loops exactly; each multiplier scales its loop's gain as its name says."""
+    # Force difference: twice the damping halves dz's first step.
+    cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), dcm=st.DcmConfig(on=False))
+    k = _first((PLAN.support.min(-1) > 0.5) & (PLAN.time_s > 0.1))
+    plan_t = _plan_at(k)
+    des = jnp.zeros((2, 3)).at[:, 0].set(220.0)
+    obs = _obs(plan_t, _joints(plan_t), (320.0, 120.0), wrench_des=des)
+    _, base = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S)
+    _, ones = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S, _gains())
+    _, slow = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S,
+                                 _gains(force_difference_damping_scale=2.0))
+    assert float(ones.force_difference_m) == float(base.force_difference_m)
+    assert float(slow.force_difference_m) == pytest.approx(0.5 * float(base.force_difference_m), rel=1e-5)
+    # Capture point: half the gain, half the ZMP shift.
+    cfg = st.StabilizerConfig(terrain=st.TerrainConfig(on=False), force_difference=st.ForceDifferenceConfig(on=False))
+    k = _first((PLAN.support[:, 1] < 0.5) & (PLAN.time_s > GAIT.stand_s))
+    plan_t = _plan_at(k)
+    q = engine.joint_references(plan_t.pelvis_pos_m + jnp.array([0.02, 0.0, 0.0]), plan_t.ankle_pos_m, jnp.zeros((2, 3)))
+    state = st.stabilizer_init()._replace(foot_error_m=jnp.array([[0.02, 0.0], [0.02, 0.0]]))
+    obs = _obs(plan_t, q, (441.0, 0.0))
+    full, _ = st.stabilizer_step(cfg, state, obs, plan_t, DT_S)
+    half, _ = st.stabilizer_step(cfg, state, obs, plan_t, DT_S, _gains(dcm_gain_scale=0.5))
+    assert float(half.zmp_shift_m[0]) == pytest.approx(0.5 * float(full.zmp_shift_m[0]), rel=1e-5)
+    # Torque low-pass: twice the time constant, the exact first-order step of 2 tau.
+    tau_s = 0.012
+    cfg = st.StabilizerConfig(torque_filter_s=tau_s, torque_filter_after_latch=False)
+    plan_t = _plan_at(10)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
+    torque = jnp.array([[8.0, -3.0], [-5.0, 2.0]], jnp.float32)
+    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(torque))
+    corr, _ = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S, _gains(torque_filter_scale=2.0))
+    np.testing.assert_allclose(np.asarray(corr.wrench[:, 1:]),
+                               np.asarray(torque) * (1.0 - math.exp(-DT_S / (2.0 * tau_s))), rtol=1e-5)
+    # Foot damping: a doubled gain turns the foot twice as fast; a doubled dead band (13.2 N m at
+    # 220 N) leaves the 12 N m roll error inside it.
+    fd = st.FootDampingConfig(on=True, gain_rad_per_nm_s=0.01, return_s=1.0, limit_rad=0.25, dead_band_m=0.03)
+    cfg = st.StabilizerConfig(dcm=st.DcmConfig(on=False), force_difference=st.ForceDifferenceConfig(on=False),
+                              torque_filter_s=0.0, foot_damping=fd)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0), wrench_des=jnp.zeros((2, 3)).at[:, 0].set(220.0))
+    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(jnp.array([[5.0, 0.0], [15.0, -12.0]], jnp.float32)))
+    past_latch = st.stabilizer_init()._replace(contact_s=jnp.full((2,), 1.0))
+    _, one = st.stabilizer_step(cfg, past_latch, obs, plan_t, DT_S)
+    _, fast = st.stabilizer_step(cfg, past_latch, obs, plan_t, DT_S, _gains(foot_damping_gain_scale=2.0))
+    _, wide = st.stabilizer_step(cfg, past_latch, obs, plan_t, DT_S, _gains(foot_damping_dead_band_scale=2.0))
+    assert float(one.damping_tilt_rad[1, 0]) > 0.0
+    np.testing.assert_allclose(np.asarray(fast.damping_tilt_rad), 2.0 * np.asarray(one.damping_tilt_rad), rtol=1e-5)
+    assert float(wide.damping_tilt_rad[1, 1]) == 0.0 and float(wide.damping_tilt_rad[1, 0]) > 0.0
+
+
 def test_off_changes_nothing():
     plan_t = _plan_at(10)
     obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))

@@ -46,6 +46,7 @@ from bhr6p_jax.control import _filters
 from bhr6p_jax.control import balance as _balance
 from bhr6p_jax.control import dsd as _dsd
 from bhr6p_jax.control import fuzzy as _fuzzy
+from bhr6p_jax.control import stabilizer as _stabilizer
 from bhr6p_jax.control.base import Controller, Obs
 from bhr6p_jax.control.vsa import VsaConfig, VsaParams, vsa_controller
 
@@ -71,6 +72,10 @@ class HierarchyParams(NamedTuple):
     balance: _balance.BalanceParams
     fuzzy: _fuzzy.FuzzyParams
     clamp: SumClampParams = SumClampParams()
+    # Multipliers of the walking stabilizer's gains.  The hierarchy's step does not read them: the
+    # engine does, where the stabilizer runs around it (``hierarchical``; ``paper`` carries them
+    # unused), so that sweeps and the tuner move the stabilizer's gains like the paper's.
+    stabilizer: _stabilizer.StabilizerGains = _stabilizer.StabilizerGains()
 
 
 class HierarchyState(NamedTuple):
@@ -116,6 +121,7 @@ def default_hierarchy_params(cfg: HierarchyConfig = HierarchyConfig()) -> Hierar
         fuzzy=_fuzzy.default_fuzzy_params(),
         clamp=SumClampParams(jnp.asarray(SUM_CLAMP_Z_M, jnp.result_type(float)),
                              jnp.asarray(SUM_CLAMP_ANGLE_RAD, jnp.result_type(float))),
+        stabilizer=_stabilizer.default_stabilizer_gains(),
     )
 
 

@@ -14,7 +14,9 @@ fixed loses nothing.  The ``vsa.*`` entries cover the fields of
 the ratios of the five gains matter there too).  The clamps (``holding.clamp_z_m``,
 ``compliance.clamp_angle_rad``, ``vsa.clamp_z_m``, ...) are linear ranges from 5 mm /
 1 deg to 8 cm / 20 deg; those of the summed adjustment (``clamp.z_m``,
-``clamp.angle_rad``) from 1 cm / 0.05 rad to 12 cm / 0.5 rad.
+``clamp.angle_rad``) from 1 cm / 0.05 rad to 12 cm / 0.5 rad.  The ``stabilizer.*`` entries
+are multipliers of the walking stabilizer's configured gains
+(:class:`~bhr6p_jax.control.stabilizer.StabilizerGains`), which only ``hierarchical`` runs.
 """
 from __future__ import annotations
 
@@ -124,6 +126,17 @@ _COMP_ROT = _dsd_bounds(2e5, 150.0, 2.0, 2000.0, (750.0, 2.5e8, 1e-3), (7.5e6, 2
 _CLAMP_Z = (0.005, 0.08, "linear")
 _CLAMP_ANGLE = (float(np.deg2rad(1.0)), float(np.deg2rad(20.0)), "linear")
 
+# Multipliers of the stabilizer's configured gains (``StabilizerGains``): a quarter to four times
+# each, a factor the loops stay stable over on the ideal robot's flat walk; the torque low-pass
+# from a quarter (3 ms at the default 12 ms) to three times.
+_STABILIZER_SCALES = {
+    "dcm_gain_scale": (0.25, 4.0, "log"),
+    "force_difference_damping_scale": (0.25, 4.0, "log"),
+    "foot_damping_gain_scale": (0.25, 4.0, "log"),
+    "foot_damping_dead_band_scale": (0.25, 4.0, "log"),
+    "torque_filter_scale": (0.25, 3.0, "log"),
+}
+
 BOUNDS: dict[str, tuple] = {
     **_prefixed("holding.z", _HOLD_Z),
     **_prefixed("holding.pitch", _HOLD_ROT),
@@ -148,6 +161,7 @@ BOUNDS: dict[str, tuple] = {
     "fuzzy.h_breakpoints": ((-0.1, 0.02, 0.15, 0.4, 0.7), (0.02, 0.15, 0.4, 0.7, 1.2), "linear"),
     "fuzzy.f_breakpoints": ((-0.1, 0.05, 0.25, 0.5, 0.8), (0.05, 0.25, 0.5, 0.8, 1.3), "linear"),
     "fuzzy.k_breakpoints": ((0.0, 0.1, 0.4, 0.6, 0.85), (0.15, 0.4, 0.6, 0.9, 1.0), "linear"),
+    **_prefixed("stabilizer", _STABILIZER_SCALES),
 }
 
 

@@ -323,6 +323,32 @@ class StabilizerConfig:
 OFF = StabilizerConfig(on=False)
 
 
+class StabilizerGains(NamedTuple):
+    """Traced multipliers of the stabilizer's gains, so that sweeps and the tuner can move them.
+
+    The values live in :class:`StabilizerConfig` (static, one source of truth); these scale
+    them inside the compiled program, so a whole sweep of them is one compile and the tuner can
+    differentiate through them.  All are 1 by default (the configured gains), dimensionless:
+
+    dcm_gain_scale: times ``dcm.gain``.
+    force_difference_damping_scale: times ``force_difference.damping_n_s_m`` (above 1 a slower loop).
+    foot_damping_gain_scale: times ``foot_damping.gain_rad_per_nm_s``.
+    foot_damping_dead_band_scale: times ``foot_damping.dead_band_m``.
+    torque_filter_scale: times ``torque_filter_s`` (no effect where that is 0).
+    """
+
+    dcm_gain_scale: jnp.ndarray = jnp.asarray(1.0)
+    force_difference_damping_scale: jnp.ndarray = jnp.asarray(1.0)
+    foot_damping_gain_scale: jnp.ndarray = jnp.asarray(1.0)
+    foot_damping_dead_band_scale: jnp.ndarray = jnp.asarray(1.0)
+    torque_filter_scale: jnp.ndarray = jnp.asarray(1.0)
+
+
+def default_stabilizer_gains() -> StabilizerGains:
+    one = jnp.asarray(1.0, jnp.result_type(float))
+    return StabilizerGains(one, one, one, one, one)
+
+
 class StabilizerState(NamedTuple):
     contact: jnp.ndarray  # (2,) 1.0 while the foot is on the ground
     contact_s: jnp.ndarray  # (2,) time since the stance's first touchdown (0 in the air) [s]
@@ -422,15 +448,20 @@ def _ground_height_at(z_m, tilt_rad, dx_m, dy_m):
     return z_m - jnp.tan(tilt_rad[..., 0]) * dx_m + jnp.tan(tilt_rad[..., 1]) * dy_m
 
 
-def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, plan_t, dt_s):
+def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, plan_t, dt_s,
+                    gains: StabilizerGains | None = None):
     """One control period -> ``(Correction, state)`` (module docstring).
 
     ``plan_t`` is the plan's sample (:class:`bhr6p_jax.planning.Plan` fields at one
-    instant): the planned ZMP, pelvis, ankles and swing phase.
+    instant): the planned ZMP, pelvis, ankles and swing phase.  ``gains`` scale the
+    configured gains (:class:`StabilizerGains`; ``None``: all 1).
     """
     dtype = state.ground_z_m.dtype
     if not cfg.on:
         return no_correction(obs), state
+    if gains is None:
+        gains = default_stabilizer_gains()
+    gains = StabilizerGains(*(jnp.asarray(g, dtype) for g in gains))
     fz = obs.wrench[:, 0].astype(dtype)
     support = jnp.asarray(obs.support_planned, dtype)
     phase = jnp.asarray(plan_t.swing_phase, dtype)
@@ -576,7 +607,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         omega = math.sqrt(GRAVITY_M_S2 / cfg.com_height_m)
         xi = com_err + com_rate / omega
         lim = jnp.array([dc.limit_x_m, dc.limit_y_m], dtype)
-        zmp_shift = jnp.clip(dc.gain * xi, -lim, lim)
+        zmp_shift = jnp.clip(dc.gain * gains.dcm_gain_scale * xi, -lim, lim)
         total_fz = jnp.sum(obs.wrench_des[:, 0]).astype(dtype)
         zmp_des = jnp.asarray(plan_t.zmp_plan_m, dtype) + zmp_shift
         # with ``GaitConfig.shear_torque`` the plan's horizontal force keeps its moment at the soles
@@ -591,7 +622,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         fc = cfg.force_difference
         both = (fz[0] > fc.min_force_n) & (fz[1] > fc.min_force_n) & (support[0] > 0.5) & (support[1] > 0.5)
         d_f = (fz[0] - fz[1]) - (wrench_des[0, 0] - wrench_des[1, 0]).astype(dtype)
-        rate = jnp.where(both, d_f / fc.damping_n_s_m, 0.0) - fdiff / fc.relax_s
+        rate = jnp.where(both, d_f / (fc.damping_n_s_m * gains.force_difference_damping_scale), 0.0) - fdiff / fc.relax_s
         fdiff = jnp.clip(fdiff + dt_s * rate, -fc.limit_m, fc.limit_m)
         ankle_offset = ankle_offset + jnp.stack([0.5 * fdiff, -0.5 * fdiff])
 
@@ -607,7 +638,12 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     torque = raw
     read = raw
     if cfg.torque_filter_s > 0.0:
-        torque = state.torque_nm + (1.0 - math.exp(-dt_s / cfg.torque_filter_s)) * (raw - state.torque_nm)
+        # 1 - exp(-dt / (tau s)), written so that s = 1 gives the configured filter's constant
+        # exactly (the two traced exponentials are then one computation and cancel) and the
+        # derivative in s is that of the exponential.
+        c = -dt_s / cfg.torque_filter_s
+        alpha = (1.0 - math.exp(c)) - (jnp.exp(c / gains.torque_filter_scale) - jnp.exp(jnp.asarray(c, dtype)))
+        torque = state.torque_nm + alpha * (raw - state.torque_nm)
         read = torque
         if cfg.torque_filter_after_latch:
             read = jnp.where((contact_s > tcfg.latch_s)[:, None], torque, raw)
@@ -618,10 +654,10 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
     if cfg.foot_damping_on:
         fd = cfg.foot_damping
         err = torque - wrench_des[:, 1:].astype(dtype)
-        band = fd.dead_band_m * jnp.maximum(fz, 0.0)[:, None]
+        band = fd.dead_band_m * gains.foot_damping_dead_band_scale * jnp.maximum(fz, 0.0)[:, None]
         err = jnp.sign(err) * jnp.maximum(jnp.abs(err) - band, 0.0)
         active = (now & (contact_s > tcfg.latch_s))[:, None]
-        rate = jnp.where(active, fd.gain_rad_per_nm_s * err, 0.0) - damping_tilt / fd.return_s
+        rate = jnp.where(active, fd.gain_rad_per_nm_s * gains.foot_damping_gain_scale * err, 0.0) - damping_tilt / fd.return_s
         damping_tilt = jnp.clip(damping_tilt + dt_s * rate, -fd.limit_rad, fd.limit_rad)
         damping_tilt = jnp.where(landed[:, None], damping_tilt, 0.0)
         tilt_ref = tilt_ref + damping_tilt

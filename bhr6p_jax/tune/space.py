@@ -149,6 +149,10 @@ def parse_axes(spec, leaves: Mapping[str, np.ndarray], method: str, controller: 
             hint = f"closest: {', '.join(close)}" if close else (
                 f"controller {controller!r} has no bounded parameters" if not leaves else "see `bhr6p params`")
             raise ConfigError(f"{key}: unknown parameter ({hint})")
+        if leaf.startswith("stabilizer.") and controller != "hierarchical":
+            # ``paper`` shares the hierarchy's parameters but runs no stabilizer: such an axis
+            # would sweep nothing
+            raise ConfigError(f"{key}: the stabilizer's gains act only with controller hierarchical")
         default = leaves[leaf]
         size = int(default.size)
         if index is not None and (default.ndim == 0 or index >= size):
