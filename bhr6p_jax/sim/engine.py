@@ -462,8 +462,12 @@ def make_rollout(
                 # The state's history is cut, but the parameters' direct path is kept: each
                 # controller-state leaf keeps its value and takes the derivative that
                 # ``controller.init`` gives it (the gains computed from the parameters; zero
-                # for filter states that start at rest).
-                d_c, cstate_c, acc_c, hstate_c, sstate_c, rstate_c = jax.lax.stop_gradient(carry)
+                # for filter states that start at rest).  The metrics' accumulator is not the
+                # state: it keeps its derivative, so the loss terms of every window count, each
+                # differentiated from its own window's start (cut there, the loss would have
+                # only the last window's derivative).
+                acc_c = carry[2]
+                d_c, cstate_c, _, hstate_c, sstate_c, rstate_c = jax.lax.stop_gradient(carry)
                 fresh = controller.init(params)
                 cstate_c = jax.tree.map(lambda v, f: v + (f - jax.lax.stop_gradient(f)), cstate_c, fresh)
                 return d_c, cstate_c, acc_c, hstate_c, sstate_c, rstate_c
