@@ -20,6 +20,7 @@ import yaml
 from bhr6p_jax import cli
 from bhr6p_jax import config as config_lib
 from bhr6p_jax import tune
+from bhr6p_jax.tune import sweep as sweep_lib
 from bhr6p_jax.control.params import BOUNDS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -92,6 +93,11 @@ def reference(tmp_path_factory):
         ({"seconds": "long"}, "seconds"),
         ({"terrain": "moon"}, "terrain"),
         ({"controller": "pid"}, "controller"),
+        ({"engine": {"heading": {"gain_per_sec": 3.0}}}, "engine.heading.gain_per_sec"),
+        ({"engine": 3}, "engine"),
+        ({"controller": "paper", "parameters": {"stabilizer.dcm_gain_scale": {}}}, "parameters.stabilizer.dcm_gain_scale"),
+        ({"gait": {"speed_kmh": 3.0}}, "gait.speed_kmh"),
+        ({"gait": {"foot_lift_m": -0.1}}, "gait.foot_lift_m"),
     ],
 )
 def test_bad_sweeps_name_the_key(changes, key):
@@ -114,6 +120,22 @@ def test_shipped_sweeps_and_configs_parse():
         config_lib.build(config_lib.load_yaml(f))
     step_up = config_lib.build(config_lib.load_yaml(REPO / "configs" / "step_up.yaml"))
     assert step_up.controller["holding.clamp_z_m"] == 0.056 and step_up.gait.speed_kmh == 4.09
+
+
+def test_gait_and_engine_sections_reach_the_rollouts_and_the_best_config():
+    """A sweep file's ``gait`` and ``engine`` sections are those of a rollout config: the heading
+    hold on, a higher foot lift; they reach the sweep's rollouts, its resolved file and the
+    config that replays its best candidate."""
+    data = {**TINY, "gait": {"foot_lift_m": 0.06}, "engine": {"heading": {"gain_per_s": 3.0}}}
+    sw = tune.parse(data)
+    cfg = sw.run_config()
+    assert cfg.engine.heading.on and cfg.engine.heading.gain_per_s == 3.0
+    assert cfg.gait.foot_lift_m == 0.06 and cfg.gait.speed_kmh == sw.speed_kmh
+    assert tune.parse(sw.resolved()) == sw
+    best = config_lib.build(sweep_lib.best_config(sw, sweep_lib.candidates(sw)[0]))
+    assert best.engine.heading.gain_per_s == 3.0 and best.gait.foot_lift_m == 0.06
+    # without them, the resolved file is as before (earlier sweeps' folders still match)
+    assert "engine" not in tune.parse(TINY).resolved() and "gait" not in tune.parse(TINY).resolved()
 
 
 def test_unknown_parameter_names_the_closest():

@@ -19,6 +19,9 @@ A tuning file is YAML::
     random_search: {enabled: true}  # candidates drawn with train.seed
     cmaes: {enabled: false, population: 8, sigma: 1.0}
     out: results/tune/NAME
+    randomize: realistic           # optional, as in a rollout config (default none)
+    gait: {foot_lift_m: 0.06}      # optional: a rollout config's gait section (not its speed)
+    engine: {heading: {gain_per_s: 3.0}}   # optional: its engine section
 
 **Loss** (per world, averaged over the worlds whose gradient is finite, or with
 ``tail_fraction: a < 1`` over the worst ``a`` of them: a tail mean, CVaR), of the smooth
@@ -250,7 +253,7 @@ def tuned_config(tune: Tune, leaves: Mapping[str, np.ndarray]) -> dict:
     """A config for ``bhr6p rollout --config``: the tuned parameters on the held-out worlds."""
     return replay_config(leaves, controller=tune.controller, terrain=tune.terrain, worlds=tune.heldout.worlds,
                          seconds=tune.heldout.seconds, seed=tune.heldout.seed, speed_kmh=tune.speed_kmh,
-                         randomize=tune.randomize)
+                         randomize=tune.randomize, gait=tune.gait, engine=tune.engine)
 
 
 @dataclass
@@ -360,7 +363,7 @@ def make_tuner(tune: Tune, show_progress: bool = True) -> Tuner:
     weights = jnp.asarray(tune.loss.weights())
     optimizer, lr_fn = _optimizer(tune.optimizer, tune.iterations)
     key = ("gradient", tune.axes, tune.terrain, tune.randomize, tune.speed_kmh, tune.train.worlds, tune.train.seconds,
-           tune.gradient)
+           tune.gradient, json.dumps([tune.gait, tune.engine], sort_keys=True, default=str))
     program = batch_lib.compiled(key, f, (jnp.asarray(initial_z(tune)), weights, *args0), show_progress,
                                  f"{tune.gradient.mode}-mode gradient ({tune.train.worlds} worlds x "
                                  f"{tune.train.seconds:g} s, {len(tune.axes)} parameters)")

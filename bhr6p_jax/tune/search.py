@@ -38,7 +38,7 @@ def random_search(tune: Tune, heldout: batch_lib.Evaluator, defaults: dict[str, 
         seconds=tune.train.seconds, seed=tune.train.seed, terrain=tune.terrain,
         speed_kmh=tune.speed_kmh, controller=tune.controller, objective=tune.objective,
         chunk_worlds=tune.heldout.worlds if same else tune.train.worlds, out=str(out / "random_search"),
-        randomize=tune.randomize,
+        randomize=tune.randomize, gait=tune.gait, engine=tune.engine,
     )
     res = sweep_lib.run(rs, resume=not overwrite, overwrite=overwrite, show_progress=show_progress)
     best_leaves = sweep_lib.candidates(rs)[res.best["candidate"]] if res.best else defaults

@@ -318,3 +318,24 @@ def terrain_field(value, base) -> str:
         msg = str(err)
         raise ConfigError(msg if msg.startswith("terrain") else f"terrain: {msg}") from None
     return terrain
+
+
+def config_sections(data: Mapping) -> dict[str, dict]:
+    """The ``gait`` and ``engine`` sections of a sweep or tuning file, as in a rollout config
+    (nested mappings, validated where the rollout config is built), ``{}`` where absent.
+
+    The speed has its own top-level key (``speed_kmh``), so ``gait.speed_kmh`` is refused rather
+    than left to one of the two to win.
+    """
+    out = {}
+    for key in ("gait", "engine"):
+        raw = data.get(key)
+        if raw is None:
+            raw = {}
+        if not isinstance(raw, Mapping):
+            raise ConfigError(f"{key}: expected a mapping of {key} settings, got {raw!r}")
+        out[key] = dict(raw)
+    if "speed_kmh" in out["gait"]:
+        raise ConfigError("gait.speed_kmh: give the speed as the top-level speed_kmh")
+    return out
+

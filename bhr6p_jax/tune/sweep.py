@@ -100,7 +100,7 @@ __all__ = [
 
 KEYS = (
     "parameters", "method", "candidates", "worlds", "seconds", "seed", "terrain", "speed_kmh",
-    "controller", "objective", "chunk_worlds", "out", "randomize",
+    "controller", "objective", "chunk_worlds", "out", "randomize", "gait", "engine",
 )
 TOP_N = 5
 # Live buffers per world, in copies of one ``mjx.Data``: twice what XLA's memory analysis of a
@@ -124,6 +124,9 @@ class Sweep:
     chunk_worlds: int
     out: str
     randomize: str = "none"  # a preset name or a .yaml file (bhr6p_jax.sim.randomize)
+    # the ``gait`` and ``engine`` sections of a rollout config (e.g. the heading hold on), as given
+    gait: Mapping[str, Any] = field(default_factory=dict, hash=False)
+    engine: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
     @property
     def columns(self) -> list[str]:
@@ -154,12 +157,15 @@ class Sweep:
         )
         if self.randomize != "none":  # absent when none: the files of earlier sweeps still match
             out["randomize"] = self.randomize
+        for key in ("gait", "engine"):  # likewise absent when not given
+            if getattr(self, key):
+                out[key] = dict(getattr(self, key))
         return out
 
     def run_config(self, batch: int | None = None):
         """The rollout config of this sweep's worlds (``batch`` defaults to ``worlds``)."""
         return config_lib.build(
-            {},
+            {"gait": dict(self.gait), "engine": dict(self.engine)},
             {
                 "run.batch": batch or self.worlds,
                 "run.seconds": self.seconds,
@@ -226,8 +232,9 @@ def parse(data: Mapping[str, Any], name: str = "sweep", out: str | Path | None =
 
     rz = randomize_lib.setting(randomize, None, "--randomize") if randomize is not None else \
         randomize_lib.setting(data.get("randomize"), base)
+    sections = space.config_sections(data)
     sweep = Sweep(tuple(axes), method, candidates, worlds, seconds, seed, terrain, speed, controller,
-                  objective, chunk, str(out_dir), rz)
+                  objective, chunk, str(out_dir), rz, gait=sections["gait"], engine=sections["engine"])
     try:
         sweep.run_config()
     except ConfigError as err:  # the gait's own checks, e.g. the speed's range
@@ -252,7 +259,7 @@ def best_config(sweep: Sweep, leaves: Mapping[str, np.ndarray]) -> dict:
     """A config file (run, gait, controller) that replays the candidate on the sweep's worlds."""
     return table.replay_config(leaves, controller=sweep.controller, terrain=sweep.terrain, worlds=sweep.worlds,
                                seconds=sweep.seconds, seed=sweep.seed, speed_kmh=sweep.speed_kmh,
-                               randomize=sweep.randomize)
+                               randomize=sweep.randomize, gait=sweep.gait, engine=sweep.engine)
 
 
 # -- execution -------------------------------------------------------------------------------

@@ -281,9 +281,11 @@ def controller_section(leaves: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def replay_config(leaves: Mapping[str, np.ndarray], *, controller: str, terrain: str, worlds: int,
-                  seconds: float, seed: int, speed_kmh: float, randomize: str) -> dict:
+                  seconds: float, seed: int, speed_kmh: float, randomize: str,
+                  gait: Mapping[str, Any] | None = None, engine: Mapping[str, Any] | None = None) -> dict:
     """A config file (run, gait, controller) that replays the parameter set ``leaves`` on the
-    worlds ``worlds`` x ``seconds`` of ``seed`` (a sweep's best, a tuned set on the held-out worlds)."""
+    worlds ``worlds`` x ``seconds`` of ``seed`` (a sweep's best, a tuned set on the held-out worlds),
+    with the file's ``gait`` and ``engine`` settings."""
     return {
         "run": {
             "controller": controller,
@@ -292,7 +294,8 @@ def replay_config(leaves: Mapping[str, np.ndarray], *, controller: str, terrain:
             "seconds": seconds,
             "seed": seed,
         },
-        "gait": {"speed_kmh": speed_kmh},
+        "gait": {**(gait or {}), "speed_kmh": speed_kmh},
+        **({"engine": dict(engine)} if engine else {}),
         "controller": controller_section(leaves),
         # the randomized robots too, so that the replay walks the same worlds
         **({"randomize": randomize} if randomize != "none" else {}),

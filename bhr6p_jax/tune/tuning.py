@@ -21,13 +21,14 @@ import numpy as np
 
 from bhr6p_jax import config as config_lib
 from bhr6p_jax.errors import ConfigError
-from bhr6p_jax.tune.space import SORTED_PREFIX, Axis, format_g, integer, number, parse_axes, terrain_field, tunable_leaves
+from bhr6p_jax.tune.space import (SORTED_PREFIX, Axis, config_sections, format_g, integer, number, parse_axes,
+                                  terrain_field, tunable_leaves)
 from bhr6p_jax.tune.table import Objective, parse_objective
 
 
 KEYS = (
     "parameters", "terrain", "speed_kmh", "iterations", "train", "heldout", "heldout_every",
-    "gradient", "optimizer", "loss", "objective", "random_search", "cmaes", "out", "randomize",
+    "gradient", "optimizer", "loss", "objective", "random_search", "cmaes", "out", "randomize", "gait", "engine",
 )
 MODES = ("forward", "reverse")
 OPTIMIZERS = ("adam", "sgd")
@@ -108,6 +109,9 @@ class Tune:
     cmaes: CmaEs = CmaEs()
     controller: str = "hierarchical"
     randomize: str = "none"  # a preset name or a .yaml file (bhr6p_jax.sim.randomize)
+    # the ``gait`` and ``engine`` sections of a rollout config, as given (space.config_sections)
+    gait: Mapping[str, Any] = dataclasses.field(default_factory=dict, hash=False)
+    engine: Mapping[str, Any] = dataclasses.field(default_factory=dict, hash=False)
 
     @property
     def columns(self) -> list[str]:
@@ -131,6 +135,7 @@ class Tune:
             "out": self.out,
             # absent when none: the files of earlier runs still match
             **({"randomize": self.randomize} if self.randomize != "none" else {}),
+            **{k: dict(getattr(self, k)) for k in ("gait", "engine") if getattr(self, k)},
         }
 
     def run_config(self, worlds: Worlds, seed: int | None = None, engine: Mapping[str, Any] | None = None):
@@ -144,7 +149,7 @@ class Tune:
             "randomize": self.randomize,
         }
         over.update({f"engine.{k}": v for k, v in (engine or {}).items()})
-        return config_lib.build({}, over)
+        return config_lib.build({"gait": dict(self.gait), "engine": dict(self.engine)}, over)
 
 
 # -- parsing ---------------------------------------------------------------------------------
@@ -262,8 +267,9 @@ def parse(data: Mapping[str, Any], name: str = "tune", out: str | Path | None = 
 
     rz = randomize_lib.setting(randomize, None, "--randomize") if randomize is not None else \
         randomize_lib.setting(data.get("randomize"), base)
+    sections = config_sections(data)
     tune = Tune(tuple(axes), terrain, speed, iterations, train, heldout, every, grad, opt, loss, objective, rs,
-                str(out_dir), es, randomize=rz)
+                str(out_dir), es, randomize=rz, gait=sections["gait"], engine=sections["engine"])
     try:
         tune.run_config(train)
     except ConfigError as err:
