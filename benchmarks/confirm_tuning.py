@@ -1,12 +1,14 @@
-"""Tuned parameter sets against the paper's, on fresh worlds none of the searches saw.
+"""Tuned parameter sets against the shipped defaults, on fresh worlds none of the searches saw.
 
-Each config (a ``tuned.yaml`` of ``bhr6p tune``, a ``best.yaml`` of ``bhr6p sweep``, or any
-``rollout --config`` file) and the paper's parameters run the same ``--worlds`` worlds drawn from
-``--seed`` (use one that differs from every training and held-out seed), with the terrain, speed and
-horizon of the first config unless given.  Printed per config: falls (Wilson 95 % interval), the
-impact p95 in body weights, and its paired change from the paper's parameters on the same worlds
-(bootstrap 95 % interval, :func:`bhr6p_jax.tune.gradient.paired_p95_difference`), and the mean
-impact peak.
+Each config (a ``tuned.yaml`` of ``bhr6p tune``, a ``best.yaml`` of ``bhr6p sweep`` or of the
+tuner's CMA-ES, or any ``rollout --config`` file) and the defaults (the first config without its
+``controller`` section: the paper's parameters, and the stabilizer's configured gains) run the
+same ``--worlds`` worlds drawn from ``--seed`` (use one that differs from every training and
+held-out seed), with the terrain, speed, horizon, gait, engine and randomization of the first
+config unless given.  Printed per config: falls (Wilson 95 % interval) and their paired change
+from the defaults on the same worlds, the impact p95 in body weights (bootstrap 95 % interval)
+and its paired change (:func:`bhr6p_jax.tune.table.paired_p95_difference`,
+:func:`~bhr6p_jax.tune.table.paired_rate_difference`), and the mean impact peak.
 
     python benchmarks/confirm_tuning.py results/tune/impact/tuned.yaml --worlds 1024 --seconds 6 --seed 7000
 """
@@ -28,7 +30,7 @@ runtime.configure_process()
 from bhr6p_jax import config as config_lib  # noqa: E402
 from bhr6p_jax.stats import wilson_interval  # noqa: E402
 from bhr6p_jax.sim import runner  # noqa: E402
-from bhr6p_jax.tune.gradient import paired_p95_difference  # noqa: E402
+from bhr6p_jax.tune.table import bootstrap_p95_ci, paired_p95_difference, paired_rate_difference  # noqa: E402
 
 
 def main() -> int:
@@ -45,11 +47,16 @@ def main() -> int:
         over = {"run.batch": args.worlds, "run.seed": args.seed}
         if args.seconds is not None:
             over["run.seconds"] = args.seconds
-        paper = {k: v for k, v in datas[0].items() if k != "controller"}
-        cfgs = [("paper", config_lib.build(paper, over))]
+        defaults = {k: v for k, v in datas[0].items() if k != "controller"}
+        cfgs = [("defaults", config_lib.build(defaults, over))]
         for p, d in zip(args.configs, datas):
             d = dict(d)
             d["run"] = {**d.get("run", {}), **{k: first[k] for k in ("terrain", "seconds") if k in first}}
+            for section in ("gait", "engine", "randomize"):  # the first config's worlds and robots
+                if section in datas[0]:
+                    d[section] = datas[0][section]
+                else:
+                    d.pop(section, None)
             cfgs.append((str(p), config_lib.build(d, over)))
     except config_lib.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -64,17 +71,25 @@ def main() -> int:
         ok = ~(np.asarray(base["diverged"], bool) | np.asarray(m["diverged"], bool))
         before = np.asarray(base["impact_peak_n"], np.float64)[ok] / weight
         after = np.asarray(m["impact_peak_n"], np.float64)[ok] / weight
-        falls = int(np.asarray(m["fallen"], bool).sum())
-        lo, hi = wilson_interval(falls, int(m["fallen"].size))
-        row = {"config": name, "worlds": int(m["fallen"].size), "falls": falls, "fall_rate_lo": lo, "fall_rate_hi": hi,
-               "impact_peak_bw_p95": float(np.percentile(after, 95)), "impact_peak_bw_mean": float(after.mean()),
-               "p95_change_vs_paper": paired_p95_difference(before, after), "compile_s": res.compile_s,
+        # a diverged world counts as a fall (it is flagged, and its peaks are frozen)
+        fell = np.asarray(m["fallen"], bool) | np.asarray(m["diverged"], bool)
+        fell_base = np.asarray(base["fallen"], bool) | np.asarray(base["diverged"], bool)
+        falls = int(fell.sum())
+        lo, hi = wilson_interval(falls, int(fell.size))
+        p_lo, p_hi = bootstrap_p95_ci(after)
+        row = {"config": name, "worlds": int(fell.size), "falls": falls, "fall_rate_lo": lo, "fall_rate_hi": hi,
+               "fall_rate_change_vs_defaults": paired_rate_difference(fell_base, fell),
+               "impact_peak_bw_p95": float(np.percentile(after, 95)), "impact_peak_bw_p95_lo": p_lo,
+               "impact_peak_bw_p95_hi": p_hi, "impact_peak_bw_mean": float(after.mean()),
+               "p95_change_vs_defaults": paired_p95_difference(before, after), "compile_s": res.compile_s,
                "run_s": res.run_s}
         rows.append(row)
-        d = row["p95_change_vs_paper"]
-        print(f"{name}: falls {falls}/{row['worlds']} [{100 * lo:.1f} %, {100 * hi:.1f} %], impact p95 "
-              f"{row['impact_peak_bw_p95']:.3f} bw, change {d['value']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}], "
-              f"mean {row['impact_peak_bw_mean']:.3f} bw ({res.run_s:.0f} s)", flush=True)
+        d, f = row["p95_change_vs_defaults"], row["fall_rate_change_vs_defaults"]
+        print(f"{name}: falls {falls}/{row['worlds']} [{100 * lo:.1f} %, {100 * hi:.1f} %], change "
+              f"{100 * f['value']:+.1f} [{100 * f['lo']:+.1f}, {100 * f['hi']:+.1f}] points; impact p95 "
+              f"{row['impact_peak_bw_p95']:.3f} bw [{p_lo:.3f}, {p_hi:.3f}], change {d['value']:+.3f} "
+              f"[{d['lo']:+.3f}, {d['hi']:+.3f}]; mean {row['impact_peak_bw_mean']:.3f} bw ({res.run_s:.0f} s)",
+              flush=True)
     text = json.dumps({"seed": args.seed, "worlds": args.worlds, "rows": rows}, default=float)
     if args.out:
         args.out.write_text(text)

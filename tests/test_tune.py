@@ -72,6 +72,8 @@ def _tune(out, **changes):
     ({"loss": {"tail_fraction": 1.5}}, "loss.tail_fraction: expected in (0, 1]"),
     ({"cmaes": {"enabled": True, "population": 1}}, "cmaes.population: 1 is outside [2, 4096]"),
     ({"cmaes": {"popsize": 4}}, "unknown key 'cmaes.popsize'"),
+    ({"engine": {"stabilizer": {"dcm": {"gainn": 1.0}}}}, "unknown key 'engine.stabilizer.dcm.gainn'"),
+    ({"gait": {"speed_kmh": 3.0}}, "gait.speed_kmh: give the speed as the top-level speed_kmh"),
 ])
 def test_bad_tuning_files_get_one_line_errors(tmp_path, change, message):
     with pytest.raises(ConfigError) as err:
@@ -93,6 +95,18 @@ def test_shipped_tuning_files_parse():
     for f in files:
         t = gradient.load(f)
         assert t.iterations >= 1 and t.columns
+
+
+def test_gait_and_engine_sections_reach_training_and_the_tuned_config(tmp_path):
+    """A tuning file's ``engine`` and ``gait`` sections set the rollouts it trains and validates
+    on, and the tuned config replays them."""
+    t = _tune(tmp_path, engine={"stabilizer": {"foot_damping": {"on": False}}}, gait={"foot_lift_m": 0.06})
+    for worlds in (t.train, t.heldout):
+        cfg = t.run_config(worlds)
+        assert not cfg.engine.stabilizer.foot_damping.on and cfg.gait.foot_lift_m == 0.06
+    replay = config_lib.build(gradient.tuned_config(t, {a.leaf: 2.0e6 for a in t.axes[:1]}))
+    assert not replay.engine.stabilizer.foot_damping.on and replay.gait.foot_lift_m == 0.06
+    assert gradient.parse(t.resolved(), out=str(tmp_path)) == t
 
 
 # -- the parameter map -----------------------------------------------------------------------
@@ -179,7 +193,8 @@ def full_run(tmp_path_factory, compiled_gradient):
 def test_tuning_run_writes_its_results(full_run):
     t, res, out = full_run
     for name in ("learning_curve.csv", "learning_curve.png", "checkpoint.json", "tune.yaml", "tuned.yaml",
-                 "summary.json", "versions.json", "random_search/results.csv"):
+                 "summary.json", "versions.json", "random_search/results.csv", "random_search/best.yaml",
+                 "cmaes/best.yaml"):
         assert (out / name).is_file(), name
     s = json.loads((out / "summary.json").read_text())
     for key in ("heldout_before", "heldout_after", "random_search", "iterations", "config", "wall_s"):
@@ -198,6 +213,10 @@ def test_tuning_run_writes_its_results(full_run):
     for a in t.axes:
         assert cfg.controller[a.leaf] == pytest.approx(float(last[a.name]), rel=1e-6)
     assert cfg.run.seed == t.heldout.seed
+    # CMA-ES's final mean is a config too, with the parameters its summary reports.
+    es_cfg = config_lib.build(config_lib.load_yaml(out / "cmaes" / "best.yaml"))
+    for a in t.axes:
+        assert es_cfg.controller[a.leaf] == pytest.approx(s["cmaes"]["parameters"][a.name], rel=1e-6)
     # The held-out row of iteration 0 is the paper parameters' own.
     first = dict(zip(_curve(out)[0], _curve(out)[1]))
     assert float(first["heldout_impact_peak_bw_p95"]) == pytest.approx(s["heldout_before"]["impact_peak_bw_p95"])
@@ -226,6 +245,32 @@ def test_paired_p95_difference_is_the_difference_of_p95s():
     assert d["value"] == pytest.approx(-0.1, abs=1e-12)
     assert d["lo"] <= -0.1 + 1e-9 and d["hi"] >= -0.1 - 1e-9
     assert math.isfinite(d["lo"]) and d["hi"] - d["lo"] < 1e-9  # a constant shift has no spread
+
+
+PAIRED_CI_REL_TOL = 0.1  # bootstrap (2000 resamples) against the normal interval's half-width
+
+
+def test_paired_fall_difference_matches_mcnemars_normal_interval():
+    """Paired fall indicators on 1024 worlds: the difference of the rates, and a bootstrap
+    interval within 10 % of the normal interval of McNemar's variance, (b + c - (b - c)^2 / n) / n^2
+    with b, c the discordant worlds; identical sets differ by exactly nothing."""
+    from bhr6p_jax.tune.table import paired_rate_difference
+
+    rng = np.random.default_rng(3)
+    n = 1024
+    before = rng.random(n) < 0.4
+    after = before.copy()
+    flip = rng.random(n)
+    after[before & (flip < 0.35)] = False  # the tuned set stands on a third of the falls...
+    after[~before & (flip < 0.05)] = True  # ...and falls on a few new worlds
+    r = paired_rate_difference(before, after)
+    b, c = int(np.sum(before & ~after)), int(np.sum(~before & after))
+    assert r["value"] == pytest.approx((c - b) / n)
+    half = 1.96 * math.sqrt((b + c - (b - c) ** 2 / n) / n**2)
+    assert r["lo"] == pytest.approx(r["value"] - half, abs=PAIRED_CI_REL_TOL * half)
+    assert r["hi"] == pytest.approx(r["value"] + half, abs=PAIRED_CI_REL_TOL * half)
+    same = paired_rate_difference(before, before)
+    assert same["value"] == same["lo"] == same["hi"] == 0.0
 
 
 def test_a_world_with_a_non_finite_gradient_is_dropped_and_counted():
@@ -311,3 +356,39 @@ def test_world_clip_caps_an_outlier_world_at_a_multiple_of_the_median_norm():
     expect = (jac[0] + jac[1] + jac[2] + jac[3] * cap / 50.0) / 4
     np.testing.assert_allclose(clipped, expect, rtol=1e-6)
     np.testing.assert_allclose(plain, jac.mean(axis=0), rtol=1e-6)
+
+
+# -- the Table II tuning file ----------------------------------------------------------------
+
+TABLE2_WORLDS, TABLE2_SECONDS, TABLE2_STEPS = 2, 1.2, 3
+
+
+def test_table2_cpu_file_descends_its_loss_on_its_worlds(tmp_path):
+    """``configs/tune/table2_cpu.yaml`` as shipped (21 parameters of the hierarchy and the
+    stabilizer, Table II's course, the ``realistic`` robots, forward mode, its optimizer and
+    loss) on 2 worlds x 1.2 s: its steps lower the loss on the training worlds they are taken on
+    (each step on the same worlds here, so that the curve shows the gradient and not the worlds'
+    spread), and every parameter's derivative is finite and some of the stabilizer's are not zero."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "tune" / "table2_cpu.yaml"
+    data = config_lib.load_yaml(path)
+    assert len(gradient.load(path).columns) >= 16
+    data["train"] = {**data["train"], "worlds": TABLE2_WORLDS, "seconds": TABLE2_SECONDS}
+    data["optimizer"] = {**data["optimizer"], "schedule": "constant"}
+    t = gradient.parse(data, out=str(tmp_path))
+    tuner = gradient.make_tuner(t, show_progress=False)
+    state, losses = tuner.init(), []
+    for _ in range(TABLE2_STEPS + 1):
+        state, row = tuner.step(state._replace(iteration=0))  # the worlds of train.seed every time
+        losses.append(row["loss"])
+        assert row["finite_worlds"] == TABLE2_WORLDS
+    assert losses[-1] < losses[0], losses
+    cfg = t.run_config(t.train)
+    _, args, _ = runner.prepare(cfg, info=False)
+    _, jac = tuner.program(jnp.asarray(gradient.initial_z(t)), tuner.weights, *args)
+    jac = np.asarray(jac)
+    assert np.all(np.isfinite(jac))
+    stab = [i for i, c in enumerate(t.columns) if c.startswith("stabilizer.")]
+    assert np.abs(jac[:, stab]).max() > 0.0
+

@@ -65,7 +65,8 @@ mean is scored on the held-out worlds.
 worlds, learning rate, parameter values, and the held-out true metrics where evaluated),
 ``learning_curve.png``, ``checkpoint.json`` (rewritten atomically each iteration; ``resume``
 continues from it), ``tune.yaml`` (resolved file), ``tuned.yaml`` (a config for
-``bhr6p rollout --config``), ``summary.json``, and ``random_search/`` (a sweep results folder).
+``bhr6p rollout --config``), ``summary.json``, ``random_search/`` (a sweep results folder, its
+best candidate in ``best.yaml``) and ``cmaes/best.yaml`` (CMA-ES's final mean as a config).
 """
 from __future__ import annotations
 
@@ -496,6 +497,12 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
                                    np.asarray(last_met["impact_peak_n"], np.float64)[ok] / weight_n())
     simulated = tune.iterations * tune.train.worlds * steps_per_rollout * substeps
 
+    # The tuned config is written before the searches run, so that it survives one that fails.
+    cfg_path = out / "tuned.yaml"
+    note = (f"# Tuned by gradient ({tune.gradient.mode} mode, {tune.iterations} iterations); "
+            f"`bhr6p rollout --config tuned.yaml` replays it on the held-out worlds.\n")
+    atomic_write(cfg_path, (note + yaml.safe_dump(tuned_config(tune, leaves), sort_keys=False)).encode())
+
     rs_result, rs_wall = None, None
     if tune.random_search.enabled:
         t_rs = time.perf_counter()
@@ -508,10 +515,6 @@ def run(tune: Tune, resume: bool = False, overwrite: bool = False, show_progress
         es_result = search.cmaes_search(tune, heldout, show_progress)
         es_wall = time.perf_counter() - t_es
 
-    cfg_path = out / "tuned.yaml"
-    note = (f"# Tuned by gradient ({tune.gradient.mode} mode, {tune.iterations} iterations); "
-            f"`bhr6p rollout --config tuned.yaml` replays it on the held-out worlds.\n")
-    atomic_write(cfg_path, (note + yaml.safe_dump(tuned_config(tune, leaves), sort_keys=False)).encode())
     plotting.learning_curve(out / CURVE_CSV, out / "learning_curve.png")
     result = TuneResult(
         heldout_before=before, heldout_after=after, random_search=rs_result, impact_p95_change_bw=change,

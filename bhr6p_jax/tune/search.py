@@ -52,8 +52,11 @@ def random_search(tune: Tune, heldout: batch_lib.Evaluator, defaults: dict[str, 
 def cmaes_search(tune: Tune, heldout: batch_lib.Evaluator, show_progress: bool) -> dict:
     """CMA-ES with the gradient's budget of primal rollouts; its final mean on the held-out worlds."""
     import jax
+    import yaml
 
+    from bhr6p_jax._io import atomic_write
     from bhr6p_jax.sim import runner, sharding
+    from bhr6p_jax.tune.gradient import tuned_config
 
     pop = tune.cmaes.population
     per = max(1, tune.train.worlds // pop)
@@ -86,6 +89,13 @@ def cmaes_search(tune: Tune, heldout: batch_lib.Evaluator, show_progress: bool) 
             sys.stderr.write(f"CMA-ES generation {g + 1}/{tune.iterations}: best score {min(scores):.4f}, "
                              f"sigma {es.sigma:.3g}\n")
     leaves = numpy_values(tune, es.mean.astype(np.float32))
+    # Its final mean as a config, as the random search's best.yaml and the gradient's tuned.yaml,
+    # so that all three can be scored again on fresh worlds (benchmarks/confirm_tuning.py).
+    out = Path(tune.out) / "cmaes"
+    out.mkdir(parents=True, exist_ok=True)
+    note = (f"# CMA-ES's final mean ({tune.iterations} generations of {pop} candidates on {per} worlds each); "
+            f"`bhr6p rollout --config best.yaml` replays it on the held-out worlds.\n")
+    atomic_write(out / "best.yaml", (note + yaml.safe_dump(tuned_config(tune, leaves), sort_keys=False)).encode())
     result = true_metrics(heldout(leaves), tune.objective)
     result["generations"] = tune.iterations
     result["population"] = pop

@@ -127,7 +127,8 @@ def rank(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 # Both bootstraps are written out rather than taken from scipy.stats.bootstrap (whose percentile
 # method draws the same today): their intervals are part of summary.json, which must not change
 # with scipy's version.
-def _bootstrap_p95_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float]:
+def bootstrap_p95_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """The percentile bootstrap's 95 % interval of the p95 of ``x`` (NaN for fewer than 2)."""
     if x.size < 2:
         return (math.nan, math.nan)
     rng = np.random.default_rng(seed)
@@ -143,7 +144,7 @@ def true_metrics(metrics: Mapping[str, np.ndarray], objective: Objective) -> dic
     row = candidate_metrics(metrics, objective)
     ok = ~np.asarray(metrics["diverged"], bool)
     impact = np.asarray(metrics["impact_peak_n"], np.float64)[ok] / weight_n()
-    row["impact_peak_bw_p95_lo"], row["impact_peak_bw_p95_hi"] = _bootstrap_p95_ci(impact)
+    row["impact_peak_bw_p95_lo"], row["impact_peak_bw_p95_hi"] = bootstrap_p95_ci(impact)
     return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in row.items()}
 
 
@@ -155,6 +156,21 @@ def paired_p95_difference(before: np.ndarray, after: np.ndarray, seed: int = 0) 
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, before.size, (BOOTSTRAP_RESAMPLES, before.size))
     diffs = np.percentile(after[idx], 95, axis=1) - np.percentile(before[idx], 95, axis=1)
+    return {"value": d, "lo": float(np.percentile(diffs, 2.5)), "hi": float(np.percentile(diffs, 97.5))}
+
+
+def paired_rate_difference(before: np.ndarray, after: np.ndarray, seed: int = 0) -> dict[str, float]:
+    """rate(after) - rate(before) of a per-world event (a fall) on the same worlds, with a paired
+    bootstrap 95 % interval (the worlds resampled together, as for the p95 above).  Pairing
+    leaves only the worlds where the two disagree to move it: two sets that fall on the same
+    hard worlds differ by far less than their separate Wilson intervals would allow."""
+    b, a = np.asarray(before, np.float64), np.asarray(after, np.float64)
+    d = float(a.mean() - b.mean())
+    if b.size < 2:
+        return {"value": d, "lo": math.nan, "hi": math.nan}
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, b.size, (BOOTSTRAP_RESAMPLES, b.size))
+    diffs = (a[idx] - b[idx]).mean(axis=1)
     return {"value": d, "lo": float(np.percentile(diffs, 2.5)), "hi": float(np.percentile(diffs, 97.5))}
 
 
