@@ -391,4 +391,3 @@ def test_table2_cpu_file_descends_its_loss_on_its_worlds(tmp_path):
     assert np.all(np.isfinite(jac))
     stab = [i for i, c in enumerate(t.columns) if c.startswith("stabilizer.")]
     assert np.abs(jac[:, stab]).max() > 0.0
-

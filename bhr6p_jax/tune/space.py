@@ -338,4 +338,3 @@ def config_sections(data: Mapping) -> dict[str, dict]:
     if "speed_kmh" in out["gait"]:
         raise ConfigError("gait.speed_kmh: give the speed as the top-level speed_kmh")
     return out
-
