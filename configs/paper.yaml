@@ -86,3 +86,10 @@ controller:
   fuzzy.k_breakpoints: [0, 0.25, 0.5, 0.75, 1]
   clamp.z_m: 0.04
   clamp.angle_rad: 0.3
+  # Not the paper's: multipliers of the walking stabilizer's gains (engine.stabilizer), which
+  # only the hierarchical controller runs; 1 leaves the configured gains.
+  stabilizer.dcm_gain_scale: 1
+  stabilizer.force_difference_damping_scale: 1
+  stabilizer.foot_damping_gain_scale: 1
+  stabilizer.foot_damping_dead_band_scale: 1
+  stabilizer.torque_filter_scale: 1

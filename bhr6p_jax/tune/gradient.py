@@ -90,11 +90,10 @@ from bhr6p_jax.tune.table import (
     diff_key,
     format_cell,
     paired_p95_difference,
-    replay_config,
     true_metrics,
     versions,
 )
-from bhr6p_jax.tune.tuning import Optimizer, Tune, Worlds, initial_z, load, numpy_values, parse, values
+from bhr6p_jax.tune.tuning import Optimizer, Tune, Worlds, initial_z, load, numpy_values, parse, tuned_config, values
 
 # Besides its own, the names that the CLI, benchmarks and tests read from here (the tuning file
 # and its parameter map live in bhr6p_jax.tune.tuning, the true metrics in bhr6p_jax.tune.table).
@@ -248,13 +247,6 @@ def _tree_from_json(like, data):
         raise ConfigError(f"--resume: {CHECKPOINT} does not match this optimizer's state")
     return jax.tree.unflatten(treedef, [np.asarray(d, np.asarray(x).dtype).reshape(np.shape(x))
                                         for d, x in zip(data, leaves)])
-
-
-def tuned_config(tune: Tune, leaves: Mapping[str, np.ndarray]) -> dict:
-    """A config for ``bhr6p rollout --config``: the tuned parameters on the held-out worlds."""
-    return replay_config(leaves, controller=tune.controller, terrain=tune.terrain, worlds=tune.heldout.worlds,
-                         seconds=tune.heldout.seconds, seed=tune.heldout.seed, speed_kmh=tune.speed_kmh,
-                         randomize=tune.randomize, gait=tune.gait, engine=tune.engine)
 
 
 @dataclass

@@ -20,7 +20,7 @@ from bhr6p_jax.tune import sweep as sweep_lib
 from bhr6p_jax.tune.cmaes import CMAES
 from bhr6p_jax.tune.space import column_values
 from bhr6p_jax.tune.table import candidate_metrics, true_metrics
-from bhr6p_jax.tune.tuning import Tune, Worlds, initial_z, numpy_values
+from bhr6p_jax.tune.tuning import Tune, Worlds, initial_z, numpy_values, tuned_config
 
 
 def random_search(tune: Tune, heldout: batch_lib.Evaluator, defaults: dict[str, np.ndarray], overwrite: bool,
@@ -56,7 +56,6 @@ def cmaes_search(tune: Tune, heldout: batch_lib.Evaluator, show_progress: bool) 
 
     from bhr6p_jax._io import atomic_write
     from bhr6p_jax.sim import runner, sharding
-    from bhr6p_jax.tune.gradient import tuned_config
 
     pop = tune.cmaes.population
     per = max(1, tune.train.worlds // pop)

@@ -23,7 +23,7 @@ from bhr6p_jax import config as config_lib
 from bhr6p_jax.errors import ConfigError
 from bhr6p_jax.tune.space import (SORTED_PREFIX, Axis, config_sections, format_g, integer, number, parse_axes,
                                   terrain_field, tunable_leaves)
-from bhr6p_jax.tune.table import Objective, parse_objective
+from bhr6p_jax.tune.table import Objective, parse_objective, replay_config
 
 
 KEYS = (
@@ -342,3 +342,10 @@ def values(tune: Tune, z):
 def numpy_values(tune: Tune, z) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, np.float64) for k, v in values(tune, np.asarray(z, np.float32)).items()}
 
+
+def tuned_config(tune: Tune, leaves: Mapping[str, np.ndarray]) -> dict:
+    """A config for ``bhr6p rollout --config``: the parameter set ``leaves`` (the gradient's
+    result, CMA-ES's final mean) on the held-out worlds, with the file's gait, engine and robots."""
+    return replay_config(leaves, controller=tune.controller, terrain=tune.terrain, worlds=tune.heldout.worlds,
+                         seconds=tune.heldout.seconds, seed=tune.heldout.seed, speed_kmh=tune.speed_kmh,
+                         randomize=tune.randomize, gait=tune.gait, engine=tune.engine)
