@@ -1,20 +1,19 @@
 # Fewer falls and lower peaks on the paper's Table II course (`mixed`: 2-4 cm stairs up and
 # down, 2.5-5 deg slopes with up to 2 deg of roll, edges skewed per world), with robots
 # randomized as a built BHR-6P would be (`randomize: realistic`: servo and sensor delays, F/T
-# and IMU errors, masses, friction).  The ideal robot falls on well under 1 % of these courses,
-# which no paired interval on 1024 worlds can lower; the randomized one falls on close to half
-# of them with the hand-set gains: that is where tuning has to pay.
+# and IMU errors, masses, friction).  The ideal robot falls on so few of these courses that no
+# paired interval on 1024 worlds can lower the rate; the randomized one falls on a large share
+# of them with the hand-set gains: that is where tuning has to pay (benchmarks/RESULTS.md).
 #
 # 21 parameters across the hierarchy and the stabilizer around it, on 8 s walks that cross
 # about three of the course's segments.  Forward-mode gradients: reverse mode needs MJX's solver
-# at one iteration, and that model of these walks falls where the shipped one walks (its loss
-# ten times the shipped model's, its gradient a thousandth: benchmarks/RESULTS.md), so the
-# tangents are paid for.  Windows of 50 control steps (0.2 s): through 8 s of contacts the
-# untruncated derivative's norm reached 1e5-1e7, and its tuned set fell on 39 % of 1024 fresh
-# worlds where the windowed one fell on 30 % (benchmarks/RESULTS.md).  The loss is the mean over
-# the worst quarter of each iteration's worlds (a tail mean, CVaR) of the soft impact peak and
-# the soft fall margin.  Random search
-# and CMA-ES get the same primal physics steps.  Sized for one GPU (96 worlds x 22 tangents per
+# at one iteration, and that model's landings on these courses are several times harder than
+# the shipped model's, so the tangents are paid for.  Windows of 50 control steps (0.2 s): through 8 s of contacts the
+# untruncated derivative grows by orders of magnitude, and the windowed one's tuned set fell
+# less often on fresh worlds (benchmarks/RESULTS.md, "Tuning on Table II's course", has both
+# measurements).  The loss is the mean over the worst quarter of each iteration's worlds (a
+# tail mean, CVaR) of the soft impact peak and the soft fall margin.  Random search and CMA-ES
+# get the same primal physics steps.  Sized for one GPU (96 worlds, 21 tangents each, per
 # iteration); on two CPU cores use configs/tune/table2_cpu.yaml.  The held-out worlds here only
 # report; score the three results on fresh seeds with benchmarks/confirm_tuning.py.
 #
