@@ -173,6 +173,26 @@ def test_forward_mode_jacobian_matches_central_differences(compiled_gradient):
     np.testing.assert_allclose(jac, fd, rtol=FD_RTOL, atol=FD_ATOL)
 
 
+WINDOW_STEPS = 12  # four windows of the 0.2 s rollout (50 control steps)
+WINDOW_NORM_RATIO_MIN = 0.5  # measured 0.92; with the accumulator cut at each window, 0.004
+
+
+def test_windowed_jacobian_keeps_every_windows_loss_terms(compiled_gradient):
+    """``window_steps`` cuts the state's derivative between windows, not the loss terms': the
+    windowed Jacobian of the 0.2 s rollout keeps the loss's value and most of the untruncated
+    Jacobian's norm.  With the metrics' accumulator cut with the state, only the last window's
+    terms had a derivative and the norm fell by a factor of about 300."""
+    t, f, z0, _, args = compiled_gradient
+    w = jnp.asarray([1.0, 0.0, 0.0, 1.0, 0.0], jnp.float32)
+    loss, jac = (np.asarray(x) for x in f(z0, w, *args))
+    cfg = t.run_config(t.train, engine={"window_steps": WINDOW_STEPS})
+    fn, args_w, _ = runner.prepare(cfg, info=False)
+    loss_w, jac_w = (np.asarray(x) for x in gradient.make_loss_and_jacobian(t, fn, "forward")(z0, w, *args_w))
+    np.testing.assert_allclose(loss_w, loss, rtol=1e-6)
+    assert np.all(np.isfinite(jac_w))
+    assert np.linalg.norm(jac_w) >= WINDOW_NORM_RATIO_MIN * np.linalg.norm(jac)
+
+
 # -- a tiny run, interrupted and resumed -----------------------------------------------------
 
 
