@@ -202,6 +202,14 @@ def test_trunk_attitude_control_turns_the_standing_legs_trunk_against_its_tilt()
     assert not np.any(np.asarray(state.attitude_rad)) and not np.any(np.asarray(corr.ik_tilt_rad))
 
 
+def _torque_step():
+    """Two standing feet (220 N each) whose ankle torques step to fixed values."""
+    plan_t = _plan_at(10)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
+    torque = jnp.array([[8.0, -3.0], [-5.0, 2.0]], jnp.float32)
+    return plan_t, obs._replace(wrench=obs.wrench.at[:, 1:].set(torque)), torque
+
+
 def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
     """A step of ankle torque: the hierarchy reads it through the first-order low-pass of
     ``torque_filter_s`` (its exact discretization over the control period), the vertical force
@@ -209,10 +217,7 @@ def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
     the filter at 0 the torques pass as measured."""
     tau_s = 0.012
     cfg = st.StabilizerConfig(torque_filter_s=tau_s, torque_filter_after_latch=False)
-    plan_t = _plan_at(10)
-    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
-    torque = jnp.array([[8.0, -3.0], [-5.0, 2.0]], jnp.float32)
-    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(torque))
+    plan_t, obs, torque = _torque_step()
     step = jax.jit(lambda s: st.stabilizer_step(cfg, s, obs, plan_t, DT_S))
     state = st.stabilizer_init()
     for k in range(1, 6):
@@ -299,10 +304,7 @@ def test_gain_multipliers_scale_each_loop_by_their_factor():
     # Torque low-pass: twice the time constant, the exact first-order step of 2 tau.
     tau_s = 0.012
     cfg = st.StabilizerConfig(torque_filter_s=tau_s, torque_filter_after_latch=False)
-    plan_t = _plan_at(10)
-    obs = _obs(plan_t, _joints(plan_t), (220.0, 220.0))
-    torque = jnp.array([[8.0, -3.0], [-5.0, 2.0]], jnp.float32)
-    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(torque))
+    plan_t, obs, torque = _torque_step()
     corr, _ = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S, _gains(torque_filter_scale=2.0))
     np.testing.assert_allclose(np.asarray(corr.wrench[:, 1:]),
                                np.asarray(torque) * (1.0 - math.exp(-DT_S / (2.0 * tau_s))), rtol=1e-5)

@@ -304,6 +304,9 @@ def make_rollout(
         if sensing or servo:
             rstate = randomize_lib.sensor_init(rz, _readings(d), qpos[jnp.asarray(rc.LEG_QPOS_ADR)])
 
+        # the hierarchy's parameters carry the multipliers of the stabilizer's gains
+        gains = getattr(params, "stabilizer", None)
+
         def control_step(carry, xs):
             d, cstate, acc, hstate, sstate, rstate = carry
             plan_t, k = xs
@@ -319,8 +322,6 @@ def make_rollout(
                 sensed, rstate = randomize_lib.sensor_step(rz, robot, rstate, _readings(d), k, dt)
                 obs, _ = _observe(d, plan_t, weight_n, noise, sensed)
             stab = cfg.stabilizer.on
-            # the hierarchy's parameters carry the multipliers of the stabilizer's gains
-            gains = getattr(params, "stabilizer", None)
             if stab:
                 corr, sstate = stabilizer_lib.stabilizer_step(cfg.stabilizer, sstate, obs, plan_t, dt, gains)
                 obs_c = obs._replace(wrench=corr.wrench, wrench_des=corr.wrench_des, ground_offset_m=corr.ground_offset_m)
