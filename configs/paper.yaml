@@ -47,7 +47,7 @@ controller:
   compliance.z.d1: 15000
   compliance.z.k2: 200
   compliance.z.d2: 2.0e+5
-  compliance.z.q: [16, 2.500000e+10, 1]
+  compliance.z.q: [1.6, 2.500000e+09, 0.1]
   compliance.z.r: 1
   compliance.pitch.k1: 2.0e+5
   compliance.pitch.d1: 150

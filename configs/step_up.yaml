@@ -10,7 +10,7 @@ gait:
   speed_kmh: 4.09
 controller:
   holding.z.q: [50, 7.9e+8, 1]      # 5.0e9 in paper.yaml: a softer swing leg on an early touchdown
-  compliance.z.q: [16, 5.8e+9, 1]   # 2.5e10 in paper.yaml
+  compliance.z.q: [16, 5.8e+9, 1]   # [1.6, 2.5e9, 0.1] in paper.yaml
   holding.clamp_z_m: 0.056          # 0.02: the swing leg can give way by more than the step
   compliance.clamp_z_m: 0.066       # 0.02
   clamp.z_m: 0.078                  # 0.04 on the summed adjustment

@@ -657,9 +657,9 @@ def test_hierarchy_lock_from_k_c_and_vsa_slot():
 
 
 # Clamps tighter than what the synthetic gait reaches with the defaults (holding z 1.7 mm,
-# holding pitch 8.5 mrad, compliance z 6.4 mm, VSA 2 cm, summed z 2.1 cm, summed pitch 8.5 mrad).
+# holding pitch 8.5 mrad, compliance z 3.5 mm, VSA 2 cm, summed z 2.1 cm, summed pitch 8.5 mrad).
 TIGHT_CLAMPS = {"holding.clamp_z_m": 0.001, "holding.clamp_angle_rad": 0.004,
-                "compliance.clamp_z_m": 0.003, "vsa.clamp_z_m": 0.01,
+                "compliance.clamp_z_m": 0.002, "vsa.clamp_z_m": 0.01,
                 "clamp.z_m": 0.008, "clamp.angle_rad": 0.006}
 CLAMP_ATOL = 1e-7
 

@@ -36,16 +36,22 @@ holding z          2e6, 1500, 20, 2e4 (paper) /           k = [6.97, 7.06e4, 130
 holding pitch,     2e4, 15, 0.2, 200 (paper ratios,       k = [307, 7.06e4, 1218];
 roll               lever 0.1 m) / (1e5, 5e9, 1)           DC 4.3e-3 rad/(N m) (10 N m ->
                                                           2.5 deg)
-compliance z       2e7, 1.5e4, 200, 2e5 (x10) /           k = [3.99, 1.57e5, 1435];
-                   (16, 2.5e10, 1)                        DC 2.5e-5 m/N (3.9x stiffer)
+compliance z       2e7, 1.5e4, 200, 2e5 (x10) /           k = [1.26, 4.98e4, 1320];
+                   (1.6, 2.5e9, 0.1)                      DC 2.5e-5 m/N (3.9x stiffer)
 compliance pitch,  2e5, 150, 2, 2000 (x10) /              k = [272, 1.58e5, 1427];
 roll               (7.5e4, 2.5e10, 1)                     DC 1.7e-3 rad/(N m) (10 N m ->
                                                           1.0 deg)
 =================  =====================================  ================================
 
-All closed loops are over-damped (two real poles, Compliance's settling about twice
-as fast as Holding's): the fast pole is ~5/dt at 4 ms, which an explicit Euler step
-could not integrate; the exact update does.  ``q`` and ``r``
+All closed loops are over-damped (two real poles): the fast pole is ~5/dt at 4 ms,
+which an explicit Euler step could not integrate; the exact update does.  Compliance's
+pitch and roll settle about twice as fast as Holding's.  Compliance's vertical axis has a
+tenth of the weights of its torque axes' pattern (as an LQR ``r`` ten times larger): the
+same DC stiffness (40 kN/m), a slow pole at 39 rad/s instead of 120.  The robot's 45 kg on
+that spring make a vertical mode near 5 Hz which the faster admittance left ringing through
+every single support (the sole's force swinging by about +-70 N around the weight), and
+that mode, not the landing, set the flat walk's peaks (``benchmarks/RESULTS.md``, "the
+vertical mode of the support leg").  ``q`` and ``r``
 act only through their ratio (``(q, r)`` and ``(c q, c r)`` give the same gain),
 and the ``e_dot`` weight ``q[2]`` barely matters at these settings.
 
@@ -159,7 +165,9 @@ def default_compliance_params() -> AdmittanceParams:
     paper) and weights giving a ~4x stiffer, ~2x faster closed loop."""
     rot = dsd_axis_params(2e5, 150.0, 2.0, 2000.0, (7.5e4, 2.5e10, 1.0))
     return AdmittanceParams(
-        z=dsd_axis_params(2e7, 1.5e4, 200.0, 2e5, (16.0, 2.5e10, 1.0)), pitch=rot, roll=rot,
+        # the vertical weights a tenth of (16, 2.5e10, 1): a slower admittance that damps the
+        # body's vertical mode on the support leg (module docstring)
+        z=dsd_axis_params(2e7, 1.5e4, 200.0, 2e5, (1.6, 2.5e9, 0.1)), pitch=rot, roll=rot,
         clamp_z_m=_f(DEFAULT_CLAMP_Z_M), clamp_angle_rad=_f(DEFAULT_CLAMP_ANGLE_RAD),
     )
 
