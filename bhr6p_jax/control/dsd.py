@@ -49,9 +49,9 @@ pitch and roll settle about twice as fast as Holding's.  Compliance's vertical a
 tenth of the weights of its torque axes' pattern (as an LQR ``r`` ten times larger): the
 same DC stiffness (40 kN/m), a slow pole at 39 rad/s instead of 120.  The robot's 45 kg on
 that spring make a vertical mode near 5 Hz which the faster admittance left ringing through
-every single support (the sole's force swinging by about +-70 N around the weight), and
-that mode, not the landing, set the flat walk's peaks (``benchmarks/RESULTS.md``, "the
-vertical mode of the support leg").  ``q`` and ``r``
+every step (the soles' force swinging by about +-80 N around the weight), and that mode,
+not the landing, set the flat walk's peaks (``benchmarks/RESULTS.md``, "Blind walking,
+tenth pass").  ``q`` and ``r``
 act only through their ratio (``(q, r)`` and ``(c q, c r)`` give the same gain),
 and the ``e_dot`` weight ``q[2]`` barely matters at these settings.
 

@@ -558,9 +558,9 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # whole body by a good part of g (uphill stance forces, ``benchmarks/RESULTS.md``).
         # The filter's acceleration on a jump of the target goes as the inverse square of its
         # time constant: at 0.03 s a foot landing on a 4 cm stair, which moves the target by
-        # 2 cm at once, lifted the pelvis 2 cm within 70 ms and loaded the standing foot with
-        # about 4 m/s^2 of the body's mass on top of its weight (Fig. 10's peak, RESULTS, "the
-        # vertical mode of the support leg").  A ramp is still followed without lag.
+        # 2 cm at once, lifted the pelvis 2 cm within 70 ms, the whole body at up to 9 m/s^2,
+        # and that load on the standing foot was Fig. 10's peak (RESULTS, "Blind walking, tenth
+        # pass").  A ramp is still followed without lag.
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(landed, ground_z, heading_to))
         # The target's own rate is fed forward, so a ramp (a uniform slope) is followed without lag.
