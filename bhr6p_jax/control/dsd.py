@@ -162,7 +162,8 @@ def default_holding_params() -> AdmittanceParams:
 
 def default_compliance_params() -> AdmittanceParams:
     """Compliance (support leg): DSD parameters x10 of Holding ("much larger" in the
-    paper) and weights giving a ~4x stiffer, ~2x faster closed loop."""
+    paper) and weights giving a ~4x stiffer closed loop, ~2x faster in pitch and roll and
+    slower on the vertical axis (module docstring)."""
     rot = dsd_axis_params(2e5, 150.0, 2.0, 2000.0, (7.5e4, 2.5e10, 1.0))
     return AdmittanceParams(
         # the vertical weights a tenth of (16, 2.5e10, 1): a slower admittance that damps the
