@@ -102,6 +102,39 @@ def test_a_higher_touchdown_is_latched_and_the_pelvis_follows():
     assert float(held.ground_z_m[1]) == pytest.approx(float(state.ground_z_m[1]))
 
 
+ACC_TOL_M_S2 = 0.05  # a float32 second difference of the pelvis offset at a 4 ms period
+
+
+def _pelvis_after_a_higher_landing(cfg):
+    """The pelvis offset over 0.4 s after the right foot lands 4 cm higher (the test above)."""
+    step = jax.jit(lambda s, o, p: st.stabilizer_step(cfg, s, o, p, DT_S))
+    k_td = _first((PLAN.support[:, 1] > 0.5) & (PLAN.time_s > GAIT.stand_s + 0.1)
+                  & (jnp.roll(PLAN.support[:, 1], 1) < 0.5))
+    state = st.stabilizer_init()._replace(contact=jnp.array([1.0, 0.0]), contact_s=jnp.array([1.0, 0.0]))
+    z = []
+    for k in range(k_td, k_td + int(0.4 / DT_S)):
+        plan_t = _plan_at(k)
+        corr, state = step(state, _obs(plan_t, _joints(plan_t, dz_m=(0.0, 0.04)), fz=(300.0, 300.0)), plan_t)
+        z.append(float(corr.pelvis_offset_m[2]))
+    return np.asarray(z), float(jnp.mean(state.ground_z_m))
+
+
+def test_the_pelvis_rises_to_a_landing_within_its_acceleration_bound():
+    """A landing 4 cm higher moves the pelvis's target by 2 cm at once: the filter takes it at
+    no more than ``pelvis_accel_limit_m_s2`` and still arrives, where the same filter without
+    the bound accelerates the whole body by several m/s^2."""
+    terrain = st.TerrainConfig()
+    bounded, target = _pelvis_after_a_higher_landing(st.StabilizerConfig())
+    free, _ = _pelvis_after_a_higher_landing(st.StabilizerConfig(terrain=dataclasses_replace(
+        terrain, pelvis_accel_limit_m_s2=100.0, pelvis_rate_limit_m_s=2.0)))
+    acc_bounded = np.abs(np.diff(bounded, 2)).max() / DT_S ** 2
+    acc_free = np.abs(np.diff(free, 2)).max() / DT_S ** 2
+    assert acc_bounded <= terrain.pelvis_accel_limit_m_s2 + ACC_TOL_M_S2
+    assert acc_free > 1.5 * terrain.pelvis_accel_limit_m_s2
+    assert target > 0.015
+    assert bounded[-1] == pytest.approx(target, abs=LATCH_TOL_M)
+
+
 BOUNCE_TOL_M = 2e-3  # the landed foot's reference through a bouncing landing (the latch's low-pass)
 
 

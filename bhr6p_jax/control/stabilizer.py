@@ -122,6 +122,8 @@ class TerrainConfig:
     swing_imu: the swing leg's inverse kinematics takes the trunk's roll and pitch.
     predict_slope: the swing foot aims at the standing foot's plane, not its height.
     pelvis_filter_s: time constant of the pelvis height's critically damped filter [s].
+    pelvis_rate_limit_m_s: bound on the target's rate that the filter feeds forward [m/s].
+    pelvis_accel_limit_m_s2: bound on the filter's acceleration [m/s^2].
     press_speed_m_s: the fastest a landed foot's reference goes down into its ground [m/s].
     """
 
@@ -136,7 +138,9 @@ class TerrainConfig:
     seek_limit_m: float = 0.06
     swing_imu: bool = True
     predict_slope: bool = True
-    pelvis_filter_s: float = 0.15
+    pelvis_filter_s: float = 0.03
+    pelvis_rate_limit_m_s: float = 0.15
+    pelvis_accel_limit_m_s2: float = 3.0
     press_speed_m_s: float = 0.1
 
     def validate(self):
@@ -153,6 +157,10 @@ class TerrainConfig:
                f"must lie in [0, 2] m/s, got {self.seek_speed_m_s}")
         _check("pelvis_filter_s", 0.01 <= self.pelvis_filter_s <= 2.0,
                f"must lie in [0.01, 2] s, got {self.pelvis_filter_s}")
+        _check("pelvis_rate_limit_m_s", 0.01 <= self.pelvis_rate_limit_m_s <= 2.0,
+               f"must lie in [0.01, 2] m/s, got {self.pelvis_rate_limit_m_s}")
+        _check("pelvis_accel_limit_m_s2", 0.1 <= self.pelvis_accel_limit_m_s2 <= 100.0,
+               f"must lie in [0.1, 100] m/s^2, got {self.pelvis_accel_limit_m_s2}")
         _check("press_speed_m_s", 0.001 <= self.press_speed_m_s <= 10.0,
                f"must lie in [0.001, 10] m/s, got {self.press_speed_m_s}")
         _check("seek_limit_m", 0.0 <= self.seek_limit_m <= 0.2,
@@ -557,17 +565,22 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # prediction by a few centimetres, moved directly into the pelvis would accelerate the
         # whole body by a good part of g (uphill stance forces, ``benchmarks/RESULTS.md``).
         # The filter's acceleration on a jump of the target goes as the inverse square of its
-        # time constant: at 0.03 s a foot landing on a 4 cm stair, which moves the target by
-        # 2 cm at once, lifted the pelvis 2 cm within 70 ms, the whole body at up to 9 m/s^2,
-        # and that load on the standing foot was Fig. 10's peak (RESULTS, "Blind walking, tenth
-        # pass").  A ramp is still followed without lag.
+        # time constant: at 0.03 s alone a foot landing on a 4 cm stair, which moves the target
+        # by 2 cm at once, lifted the pelvis 2 cm within 70 ms, the whole body at up to 9 m/s^2,
+        # and that load on the standing foot was Fig. 10's peak; a slower filter (0.15 s) cured
+        # that but lagged the small moves of flat ground's latched heights, which the walk's
+        # tracking and peaks paid for (RESULTS, "Blind walking, tenth pass").  So the filter is
+        # fast and its acceleration (``pelvis_accel_limit_m_s2``) and fed-forward rate
+        # (``pelvis_rate_limit_m_s``, above a 5 deg slope's rise at the paper's speed) are
+        # bounded: a jump becomes a ramp that loads the body by a fraction of its weight, and a
+        # ramp is still followed without lag.
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(landed, ground_z, heading_to))
-        # The target's own rate is fed forward, so a ramp (a uniform slope) is followed without lag.
         w_p = 1.0 / tcfg.pelvis_filter_s
-        target_rate = jnp.clip((pelvis_target - state.pelvis_target_m) / dt_s, -0.5, 0.5)
-        acc_p = (w_p * w_p * (pelvis_target - state.pelvis_z_m)
-                 + 2.0 * w_p * (target_rate - state.pelvis_vz_m_s))
+        rate_max, acc_max = tcfg.pelvis_rate_limit_m_s, tcfg.pelvis_accel_limit_m_s2
+        target_rate = jnp.clip((pelvis_target - state.pelvis_target_m) / dt_s, -rate_max, rate_max)
+        acc_p = jnp.clip(w_p * w_p * (pelvis_target - state.pelvis_z_m)
+                         + 2.0 * w_p * (target_rate - state.pelvis_vz_m_s), -acc_max, acc_max)
         pelvis_vz = state.pelvis_vz_m_s + dt_s * acc_p
         pelvis_z = state.pelvis_z_m + dt_s * pelvis_vz
         w_target = 1.0 - contact if tcfg.swing_imu else jnp.zeros_like(contact)
