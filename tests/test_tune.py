@@ -173,8 +173,12 @@ def test_forward_mode_jacobian_matches_central_differences(compiled_gradient):
     np.testing.assert_allclose(jac, fd, rtol=FD_RTOL, atol=FD_ATOL)
 
 
-WINDOW_STEPS = 12  # four windows of the 0.2 s rollout (50 control steps)
-WINDOW_NORM_RATIO_MIN = 0.5  # measured 0.92; with the accumulator cut at each window, 0.004
+# Five windows of the 0.2 s rollout (50 control steps).  A divisor of the steps: a shorter last
+# window would be a second copy of the control step in the program, about twice the compile.
+WINDOW_STEPS = 10
+# Measured 1.05 (0.92 with windows of 12 and a shorter last one); with windows of 12 and the
+# accumulator cut at each window, 0.004.
+WINDOW_NORM_RATIO_MIN = 0.5
 
 
 def test_windowed_jacobian_keeps_every_windows_loss_terms(compiled_gradient):
