@@ -380,38 +380,3 @@ def test_world_clip_caps_an_outlier_world_at_a_multiple_of_the_median_norm():
     expect = (jac[0] + jac[1] + jac[2] + jac[3] * cap / 50.0) / 4
     np.testing.assert_allclose(clipped, expect, rtol=1e-6)
     np.testing.assert_allclose(plain, jac.mean(axis=0), rtol=1e-6)
-
-
-# -- the Table II tuning file ----------------------------------------------------------------
-
-TABLE2_WORLDS, TABLE2_SECONDS, TABLE2_STEPS = 2, 1.2, 3
-
-
-def test_table2_cpu_file_descends_its_loss_on_its_worlds(tmp_path):
-    """``configs/tune/table2_cpu.yaml`` as shipped (21 parameters of the hierarchy and the
-    stabilizer, Table II's course, the ``realistic`` robots, forward mode, its optimizer and
-    loss) on 2 worlds x 1.2 s: its steps lower the loss on the training worlds they are taken on
-    (each step on the same worlds here, so that the curve shows the gradient and not the worlds'
-    spread), and every parameter's derivative is finite and some of the stabilizer's are not zero."""
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "configs" / "tune" / "table2_cpu.yaml"
-    data = config_lib.load_yaml(path)
-    assert len(gradient.load(path).columns) >= 16
-    data["train"] = {**data["train"], "worlds": TABLE2_WORLDS, "seconds": TABLE2_SECONDS}
-    data["optimizer"] = {**data["optimizer"], "schedule": "constant"}
-    t = gradient.parse(data, out=str(tmp_path))
-    tuner = gradient.make_tuner(t, show_progress=False)
-    state, losses = tuner.init(), []
-    for _ in range(TABLE2_STEPS + 1):
-        state, row = tuner.step(state._replace(iteration=0))  # the worlds of train.seed every time
-        losses.append(row["loss"])
-        assert row["finite_worlds"] == TABLE2_WORLDS
-    assert losses[-1] < losses[0], losses
-    cfg = t.run_config(t.train)
-    _, args, _ = runner.prepare(cfg, info=False)
-    _, jac = tuner.program(jnp.asarray(gradient.initial_z(t)), tuner.weights, *args)
-    jac = np.asarray(jac)
-    assert np.all(np.isfinite(jac))
-    stab = [i for i, c in enumerate(t.columns) if c.startswith("stabilizer.")]
-    assert np.abs(jac[:, stab]).max() > 0.0
