@@ -120,17 +120,17 @@ def _pelvis_after_a_higher_landing(cfg):
 
 
 def test_the_pelvis_rises_to_a_landing_within_its_acceleration_bound():
-    """A landing 4 cm higher moves the pelvis's target by 2 cm at once: the filter takes it at
-    no more than ``pelvis_accel_limit_m_s2`` and still arrives, where the same filter without
-    the bound accelerates the whole body by several m/s^2."""
-    terrain = st.TerrainConfig()
-    bounded, target = _pelvis_after_a_higher_landing(st.StabilizerConfig())
-    free, _ = _pelvis_after_a_higher_landing(st.StabilizerConfig(terrain=dataclasses_replace(
-        terrain, pelvis_accel_limit_m_s2=100.0, pelvis_rate_limit_m_s=2.0)))
+    """A landing 4 cm higher moves the pelvis's target by 2 cm at once: a fast filter with its
+    acceleration bounded takes it at no more than ``pelvis_accel_limit_m_s2`` and still arrives,
+    where the same filter without the bound accelerates the whole body by several m/s^2."""
+    fast = dataclasses_replace(st.TerrainConfig(), pelvis_filter_s=0.03, pelvis_rate_limit_m_s=2.0)
+    limited = dataclasses_replace(fast, pelvis_accel_limit_m_s2=3.0, pelvis_rate_limit_m_s=0.15)
+    bounded, target = _pelvis_after_a_higher_landing(st.StabilizerConfig(terrain=limited))
+    free, _ = _pelvis_after_a_higher_landing(st.StabilizerConfig(terrain=fast))
     acc_bounded = np.abs(np.diff(bounded, 2)).max() / DT_S ** 2
     acc_free = np.abs(np.diff(free, 2)).max() / DT_S ** 2
-    assert acc_bounded <= terrain.pelvis_accel_limit_m_s2 + ACC_TOL_M_S2
-    assert acc_free > 1.5 * terrain.pelvis_accel_limit_m_s2
+    assert acc_bounded <= limited.pelvis_accel_limit_m_s2 + ACC_TOL_M_S2
+    assert acc_free > 1.5 * limited.pelvis_accel_limit_m_s2
     assert target > 0.015
     assert bounded[-1] == pytest.approx(target, abs=LATCH_TOL_M)
 

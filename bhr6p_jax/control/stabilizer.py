@@ -123,7 +123,8 @@ class TerrainConfig:
     predict_slope: the swing foot aims at the standing foot's plane, not its height.
     pelvis_filter_s: time constant of the pelvis height's critically damped filter [s].
     pelvis_rate_limit_m_s: bound on the target's rate that the filter feeds forward [m/s].
-    pelvis_accel_limit_m_s2: bound on the filter's acceleration [m/s^2].
+    pelvis_accel_limit_m_s2: bound on the filter's acceleration [m/s^2] (the default, 100,
+      bounds nothing that the default filter does).
     press_speed_m_s: the fastest a landed foot's reference goes down into its ground [m/s].
     """
 
@@ -138,9 +139,9 @@ class TerrainConfig:
     seek_limit_m: float = 0.06
     swing_imu: bool = True
     predict_slope: bool = True
-    pelvis_filter_s: float = 0.03
-    pelvis_rate_limit_m_s: float = 0.15
-    pelvis_accel_limit_m_s2: float = 3.0
+    pelvis_filter_s: float = 0.15
+    pelvis_rate_limit_m_s: float = 0.5
+    pelvis_accel_limit_m_s2: float = 100.0
     press_speed_m_s: float = 0.1
 
     def validate(self):
@@ -565,15 +566,15 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # prediction by a few centimetres, moved directly into the pelvis would accelerate the
         # whole body by a good part of g (uphill stance forces, ``benchmarks/RESULTS.md``).
         # The filter's acceleration on a jump of the target goes as the inverse square of its
-        # time constant: at 0.03 s alone a foot landing on a 4 cm stair, which moves the target
-        # by 2 cm at once, lifted the pelvis 2 cm within 70 ms, the whole body at up to 9 m/s^2,
-        # and that load on the standing foot was Fig. 10's peak; a slower filter (0.15 s) cured
-        # that but lagged the small moves of flat ground's latched heights, which the walk's
-        # tracking and peaks paid for (RESULTS, "Blind walking, tenth pass").  So the filter is
-        # fast and its acceleration (``pelvis_accel_limit_m_s2``) and fed-forward rate
-        # (``pelvis_rate_limit_m_s``, above a 5 deg slope's rise at the paper's speed) are
-        # bounded: a jump becomes a ramp that loads the body by a fraction of its weight, and a
-        # ramp is still followed without lag.
+        # time constant: at 0.03 s a foot landing on a 4 cm stair, which moves the target by
+        # 2 cm at once, lifted the pelvis 2 cm within 70 ms, the whole body at up to 9 m/s^2,
+        # and that load on the standing foot was Fig. 10's peak (RESULTS, "Blind walking, tenth
+        # pass"); 0.15 s keeps it off the standing foot.  The slow filter also lags flat
+        # ground's small latched moves, so the fed-forward rate (``pelvis_rate_limit_m_s``) and
+        # the acceleration (``pelvis_accel_limit_m_s2``) can be bounded instead, with a fast
+        # filter: a jump becomes a ramp and a ramp is still followed without lag.  The bounds'
+        # defaults leave the slow filter as it was (RESULTS, "eleventh pass", for what a fast,
+        # bounded filter measured).
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(landed, ground_z, heading_to))
         w_p = 1.0 / tcfg.pelvis_filter_s
