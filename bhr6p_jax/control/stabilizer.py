@@ -566,15 +566,14 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # prediction by a few centimetres, moved directly into the pelvis would accelerate the
         # whole body by a good part of g (uphill stance forces, ``benchmarks/RESULTS.md``).
         # The filter's acceleration on a jump of the target goes as the inverse square of its
-        # time constant: at 0.03 s a foot landing on a 4 cm stair, which moves the target by
-        # 2 cm at once, lifted the pelvis 2 cm within 70 ms, the whole body at up to 9 m/s^2,
-        # and that load on the standing foot was Fig. 10's peak (RESULTS, "Blind walking, tenth
-        # pass"); 0.15 s keeps it off the standing foot.  The slow filter also lags flat
-        # ground's small latched moves, so the fed-forward rate (``pelvis_rate_limit_m_s``) and
-        # the acceleration (``pelvis_accel_limit_m_s2``) can be bounded instead, with a fast
-        # filter: a jump becomes a ramp and a ramp is still followed without lag.  The bounds'
-        # defaults leave the slow filter as it was (RESULTS, "eleventh pass", for what a fast,
-        # bounded filter measured).
+        # time constant: with a fast one, a foot landing on a stair (the target jumps by half the
+        # stair's height) throws the whole body up onto the standing foot, Fig. 10's peak
+        # (RESULTS, "Blind walking, tenth pass"); the slow default keeps that off the standing
+        # foot.  The slow filter also lags flat ground's small latched moves, so the fed-forward
+        # rate (``pelvis_rate_limit_m_s``) and the acceleration (``pelvis_accel_limit_m_s2``) can
+        # be bounded instead, with a fast filter: a jump becomes a ramp and a ramp is still
+        # followed without lag.  The bounds' defaults leave the slow filter as it is; RESULTS
+        # ("eleventh pass") says why the fast, bounded one is not the default.
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(landed, ground_z, heading_to))
         w_p = 1.0 / tcfg.pelvis_filter_s
