@@ -3,14 +3,17 @@
 Several CPU devices exist only if ``--xla_force_host_platform_device_count`` is set before JAX
 starts, so the four-device run is a fresh Python process.  Over a 3 s walk:
 
-* On one device the metrics do not depend on the batch: chunks of 2 worlds and one batch of 6
-  are bitwise equal, whichever way the chunks were planned.
-* Over four devices (two worlds each) they are not bitwise those of one device: each device runs
-  the one-device program on its own worlds, but XLA's partitioning of it over a mesh of four
-  rounds differently (a mesh of one of the four devices, in the same process, is bitwise one
-  device), and a walk is chaotic, so the roundoff grows over the seconds.  The
-  per-world metrics agree within :data:`DEVICE_TOLERANCES` (outcomes exactly), which is what
-  the README states.
+* On one device, chunks of 2 worlds and one batch of 6 run the same worlds through programs
+  compiled for different batch sizes, and XLA does not promise that those round alike: a world
+  can differ in its last bits after a few hundred steps (one of the six did, from 1.4 s on), and
+  a walk is chaotic, so the roundoff grows over the seconds.  The per-world metrics agree within
+  :data:`ROUNDOFF_TOLERANCES` (outcomes exactly), whichever way the chunks were planned; the
+  same 6-world program, planned from the 2-world one, is bitwise the unchunked run.
+* Over four devices (two worlds each) it is the same: each device runs the one-device program on
+  its own worlds, but XLA's partitioning of it over a mesh of four rounds differently (a mesh
+  of one of the four devices, in the same process, is bitwise one device).  The per-world
+  metrics agree within :data:`ROUNDOFF_TOLERANCES` (outcomes exactly), which is what the
+  README states.
 
 The sweep of 0.5 s walks (candidates x worlds in chunks over the devices) gives the same table to
 :data:`TABLE_RTOL`.
@@ -36,8 +39,9 @@ from bhr6p_jax import tune
 from bhr6p_jax.sim import runner, sharding
 
 REPO = Path(__file__).resolve().parents[1]
-# Four devices against one over OVERRIDES' 3 s walk: (rtol, atol) per metric, the outcomes exact.
-DEVICE_TOLERANCES = {
+# Chunks or four devices against one batch on one device over OVERRIDES' 3 s walk: (rtol, atol)
+# per metric, the outcomes exact.
+ROUNDOFF_TOLERANCES = {
     "fallen": (0.0, 0.0), "diverged": (0.0, 0.0), "fall_time_s": (0.0, 0.0),
     "impact_peak_n": (0.0, 50.0), "peak_fz_n": (0.0, 50.0), "soft_impact_peak_n": (0.0, 50.0),
     "window_peak_fz_n": (0.0, 50.0),
@@ -72,10 +76,10 @@ def _assert_same_metrics(a: dict, b: dict):
 
 
 def _assert_close_metrics(a: dict, b: dict):
-    """Per-world metrics within :data:`DEVICE_TOLERANCES`."""
+    """Per-world metrics within :data:`ROUNDOFF_TOLERANCES`."""
     assert set(a) == set(b)
     for k in a:
-        rtol, atol = DEVICE_TOLERANCES.get(k, DEFAULT_TOLERANCE)
+        rtol, atol = ROUNDOFF_TOLERANCES.get(k, DEFAULT_TOLERANCE)
         np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
 
 
@@ -203,7 +207,7 @@ def test_chunks_equal_one_batch(unchunked, two_world_bytes):
     # spreads its fixed temporaries over 6 worlds) allows 2, and their program fits.
     chunked = runner.run(config_lib.build({}, OVERRIDES), show_progress=False, memory_budget_bytes=two_world_bytes)
     assert chunked.memory["chunks"] == 3 and chunked.memory["chunk_worlds"] == 2
-    _assert_same_metrics(chunked.metrics, unchunked.metrics)
+    _assert_close_metrics(chunked.metrics, unchunked.metrics)
 
 
 def test_a_batch_above_the_probe_size_is_planned_from_a_smaller_program(unchunked, two_world_bytes, monkeypatch):
@@ -214,7 +218,7 @@ def test_a_batch_above_the_probe_size_is_planned_from_a_smaller_program(unchunke
     m = planned.memory
     assert m["estimated_from_worlds"] == 2 and m["chunks"] == 3 and m["chunk_worlds"] == 2
     assert m["program_bytes_per_device"] > two_world_bytes  # the estimate of all 6 worlds
-    _assert_same_metrics(planned.metrics, unchunked.metrics)
+    _assert_close_metrics(planned.metrics, unchunked.metrics)
     # with room for all of them, one program of the 6 worlds runs, planned from the 2-world one
     roomy = runner.run(config_lib.build({}, OVERRIDES), show_progress=False,
                        memory_budget_bytes=4 * unchunked.memory["program_bytes_per_device"])
@@ -238,8 +242,13 @@ def test_cli_rollout_chunks_under_the_budget_variable(unchunked, two_world_bytes
     s = json.loads(capsys.readouterr().out)
     ref = runner.summarize(unchunked)
     assert s["chunks"] == 3 and s["chunk_worlds"] == 2 and s["devices"] == 1
-    for k in ("fall_rate", "impact_peak_n", "speed_kmh", "zmp_rms_m", "force_rms_n", "diverged"):
-        assert s[k] == ref[k], k
+    assert s["fall_rate"] == ref["fall_rate"] and s["diverged"] == ref["diverged"]
+    for k in ("impact_peak_n", "speed_kmh", "zmp_rms_m", "force_rms_n"):
+        rtol, atol = ROUNDOFF_TOLERANCES[k]
+        got, want = (s[k], ref[k]) if isinstance(ref[k], dict) else ({"": s[k]}, {"": ref[k]})
+        assert set(got) == set(want), k
+        for q in want:
+            np.testing.assert_allclose(got[q], want[q], rtol=rtol, atol=atol, err_msg=f"{k} {q}")
 
 
 def test_a_budget_below_one_world_is_one_error(unchunked, monkeypatch, capsys):

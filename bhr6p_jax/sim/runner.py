@@ -196,7 +196,8 @@ def run(cfg: RunConfig, show_progress: bool = True, mesh=None, memory_budget_byt
     :data:`~bhr6p_jax.sim.sharding.PROBE_WORLDS_PER_DEVICE` worlds per device the whole batch
     is not compiled: a program of that many worlds is, and its memory per world extrapolated
     to choose the chunk (whose own program is then measured too).  Padding is dropped from
-    the results, which do not depend on the chunking.
+    the results, which depend on the chunking only through float32 roundoff (XLA rounds
+    programs of different batch sizes differently; README, "Multiple devices and hosts").
 
     Raises:
       ConfigError: not even one world per device fits the budget.
