@@ -19,6 +19,7 @@ DT_S = 0.004
 FK_TOL_M = 2e-5  # float32 IK -> FK round trip of a sole height
 TILT_TOL_RAD = 2e-4  # float32 round trip of a foot tilt
 LATCH_TOL_M = 1e-3  # the latched ground after the latch window (its low-pass has settled to this)
+BAND_TOL = 1e-5  # float32 of a dead band's subtraction [N, N m]
 
 GAIT = GaitConfig(speed_kmh=4.09)
 PLAN = make_plan(GAIT, 1.0)
@@ -269,6 +270,38 @@ def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
                                rtol=1e-5)
 
 
+def test_the_lift_s_inertia_is_masked_from_the_hierarchy():
+    """In the first ``lift_mask_phase`` of a swing the hierarchy reads F^d for the swing foot
+    (its F/T sensor reads the foot's own inertia there, not ground); later in the swing, and
+    for the standing foot throughout, it reads the wrench as measured."""
+    support, phase = np.asarray(PLAN.support), np.asarray(PLAN.swing_phase)
+    sw = 1  # the right foot takes the first step
+    swinging = (support[:, sw] < 0.5) & (support[:, 1 - sw] > 0.5)
+    early = int(np.flatnonzero(swinging & (phase[:, sw] > 0.1) & (phase[:, sw] < 0.25))[0])
+    late = int(np.flatnonzero(swinging & (phase[:, sw] > 0.35))[0])
+    measured = jnp.zeros((2, 3)).at[sw].set(jnp.array([35.0, 4.0, -2.0])).at[1 - sw].set(jnp.array([400.0, 6.0, 1.0]))
+    cfg = st.StabilizerConfig(lift_mask_phase=0.3)
+    for k, masked in ((early, True), (late, False)):
+        plan_t = _plan_at(k)
+        assert float(plan_t.wrench_des[sw, 0]) == 0.0  # a swing foot's F^d carries nothing
+        obs = _obs(plan_t, _joints(plan_t), (0.0, 0.0))._replace(wrench=measured)
+        corr, _ = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S)
+        off, _ = st.stabilizer_step(dataclasses_replace(cfg, lift_mask_phase=0.0), st.stabilizer_init(), obs,
+                                    plan_t, DT_S)
+        assert float(off.wrench[sw, 0]) == float(measured[sw, 0])  # unmasked, the inertia is read
+        want = corr.wrench_des[sw] if masked else off.wrench[sw]
+        np.testing.assert_array_equal(np.asarray(corr.wrench[sw]), np.asarray(want))
+        np.testing.assert_array_equal(np.asarray(corr.wrench[1 - sw]), np.asarray(off.wrench[1 - sw]))
+    # With dead bands of 20 N and 3 N m the lifting foot's error passes beyond them only.
+    plan_t = _plan_at(early)
+    obs = _obs(plan_t, _joints(plan_t), (0.0, 0.0))._replace(wrench=measured)
+    banded = dataclasses_replace(cfg, lift_mask_band_n=20.0, lift_mask_band_nm=3.0)
+    corr, _ = st.stabilizer_step(banded, st.stabilizer_init(), obs, plan_t, DT_S)
+    err = np.asarray(measured[sw]) - np.asarray(corr.wrench_des[sw])
+    want = np.asarray(corr.wrench_des[sw]) + np.sign(err) * np.maximum(np.abs(err) - [20.0, 3.0, 3.0], 0.0)
+    np.testing.assert_allclose(np.asarray(corr.wrench[sw]), want, rtol=0, atol=BAND_TOL)
+
+
 def test_foot_damping_turns_a_standing_foot_with_its_torque_error_beyond_the_dead_band():
     """A standing foot whose ankle torque misses F^d's by more than ``dead_band_m`` times its
     load: its reference tilt integrates the excess at ``gain_rad_per_nm_s`` (less the return),
@@ -373,6 +406,8 @@ def test_off_changes_nothing():
     ("force_difference.relax_s", 0.0, "engine.stabilizer.force_difference: relax_s"),
     ("torque_filter_s", 0.5, "engine.stabilizer: torque_filter_s: must lie in [0, 0.1] s"),
     ("foot_damping.dead_band_m", -0.01, "engine.stabilizer.foot_damping: dead_band_m"),
+    ("lift_mask_phase", 0.8, "engine.stabilizer: lift_mask_phase: must lie in [0, 0.5]"),
+    ("lift_mask_band_nm", -1.0, "engine.stabilizer: lift_mask_band_nm: must lie in [0, 1e3] N m"),
 ])
 def test_bad_settings_are_one_line_errors(key, value, needle):
     *section, name = key.split(".")

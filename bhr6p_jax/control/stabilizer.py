@@ -81,6 +81,21 @@ control rate, with force spikes that set the walk's impact peaks; filtering
 through the landings as well slowed the admittance where it absorbs the impact and
 raised the step-up peaks (``benchmarks/RESULTS.md``).
 
+**The lift's inertia masked** (``lift_mask_phase``).  A swing foot's F/T sensor sits above
+the foot, so as the foot rises and is braked at the top of its lift the sensor reads the foot's
+own inertia, tens of newtons, as if the ground pushed it; Holding, the paper's swing-leg
+admittance, answers that by lifting the foot further, and the standing foot carries the extra
+acceleration of the leg (on Fig. 10's stair that load was the landing window's peak,
+``benchmarks/RESULTS.md``).  A foot rising from the ground it left cannot meet ground, so for
+the first ``lift_mask_phase`` of a swing (0: off) the hierarchy reads that foot's wrench error
+only beyond a dead band (by default wider than any reading, so it reads F^d), and Holding
+relaxes toward rest while the foot travels at its full height.  The share
+is above the gait's default rise (``GaitConfig.swing_rise_share``) and below the earliest a
+5 cm lift can meet a higher ground, its descent.  The torques have a band of their own: a foot
+peeling off a stair's edge or a tilted plate reads ground in its torques early in the lift,
+which Holding's pitch and roll need (masked with the force, Table II's peaks rose,
+``benchmarks/RESULTS.md``).
+
 The stabilizer runs before the hierarchy each control period:
 ``stabilizer_step(cfg, state, obs, plan_t, dt_s) -> (Correction, state)``; the
 engine gives the hierarchy the corrected F^d, the wrench as it reads it and the
@@ -283,7 +298,10 @@ class StabilizerConfig:
     has its own ``on``.  ``com_height_m`` is the pendulum height of the DCM.
     ``torque_filter_s``: time constant of the low-pass on the ankle torques the hierarchy
     reads [s] (0: none); ``torque_filter_after_latch``: only once a stance's latch window
-    (``terrain.latch_s``) has passed (module docstring).
+    (``terrain.latch_s``) has passed; ``lift_mask_phase``: the share of a swing, from its
+    lift-off, in which the hierarchy reads the swing foot's wrench error to F^d only beyond a
+    dead band of ``lift_mask_band_n`` [N] on the force and ``lift_mask_band_nm`` [N m] on the
+    torques (0: no mask; the default bands mask the whole wrench; module docstring).
     """
 
     on: bool = True
@@ -295,6 +313,9 @@ class StabilizerConfig:
     com_height_m: float = 0.7
     torque_filter_s: float = 0.012
     torque_filter_after_latch: bool = True
+    lift_mask_phase: float = 0.0
+    lift_mask_band_n: float = 1.0e4
+    lift_mask_band_nm: float = 1.0e3
 
     def validate(self) -> "StabilizerConfig":
         for name in ("terrain", "dcm", "force_difference", "attitude", "foot_damping"):
@@ -306,6 +327,12 @@ class StabilizerConfig:
                f"must lie in [0.2, 2] m, got {self.com_height_m}")
         _check("torque_filter_s", 0.0 <= self.torque_filter_s <= 0.1,
                f"must lie in [0, 0.1] s, got {self.torque_filter_s}")
+        _check("lift_mask_phase", 0.0 <= self.lift_mask_phase <= 0.5,
+               f"must lie in [0, 0.5], got {self.lift_mask_phase}")
+        _check("lift_mask_band_n", 0.0 <= self.lift_mask_band_n <= 1.0e4,
+               f"must lie in [0, 1e4] N, got {self.lift_mask_band_n}")
+        _check("lift_mask_band_nm", 0.0 <= self.lift_mask_band_nm <= 1.0e3,
+               f"must lie in [0, 1e3] N m, got {self.lift_mask_band_nm}")
         return self
 
     @property
@@ -666,6 +693,13 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         if cfg.torque_filter_after_latch:
             read = jnp.where((contact_s > tcfg.latch_s)[:, None], torque, raw)
     wrench_read = jnp.concatenate([obs.wrench[:, :1], read.astype(obs.wrench.dtype)], axis=-1)
+    if cfg.lift_mask_phase > 0.0:  # the lift's inertia is not the ground (module docstring)
+        lifting = ((support < 0.5) & (phase < cfg.lift_mask_phase))[:, None]
+        des = wrench_des.astype(wrench_read.dtype)
+        band = jnp.asarray([cfg.lift_mask_band_n, cfg.lift_mask_band_nm, cfg.lift_mask_band_nm], wrench_read.dtype)
+        err = wrench_read - des
+        beyond = jnp.sign(err) * jnp.maximum(jnp.abs(err) - band, 0.0)
+        wrench_read = jnp.where(lifting, des + beyond, wrench_read)
 
     # ---- foot damping beyond the latch -------------------------------------------------------
     damping_tilt = state.damping_tilt_rad
