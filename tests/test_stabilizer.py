@@ -124,8 +124,7 @@ def test_the_pelvis_rises_to_a_landing_within_its_acceleration_bound():
     """A landing 4 cm higher moves the pelvis's target by 2 cm at once: a fast filter with its
     acceleration bounded takes it at no more than ``pelvis_accel_limit_m_s2`` and still arrives,
     where the same filter without the bound accelerates the whole body by several m/s^2."""
-    fast = dataclasses_replace(st.TerrainConfig(), pelvis_filter_s=0.03, pelvis_rate_limit_m_s=2.0,
-                               pelvis_accel_limit_m_s2=100.0)
+    fast = dataclasses_replace(st.TerrainConfig(), pelvis_filter_s=0.03, pelvis_rate_limit_m_s=2.0)
     limited = dataclasses_replace(fast, pelvis_accel_limit_m_s2=3.0, pelvis_rate_limit_m_s=0.15)
     bounded, target = _pelvis_after_a_higher_landing(st.StabilizerConfig(terrain=limited))
     free, _ = _pelvis_after_a_higher_landing(st.StabilizerConfig(terrain=fast))
@@ -272,37 +271,31 @@ def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
 
 
 def test_the_lift_s_inertia_is_masked_from_the_hierarchy():
-    """In the first ``lift_mask_phase`` of a swing the hierarchy reads F^d for the swing foot's
-    vertical force (its F/T sensor reads the foot's own inertia there, not ground) and, by
-    default, its torques as measured; later in the swing, and for the standing foot throughout,
-    it reads the wrench as measured."""
+    """In the first ``lift_mask_phase`` of a swing the hierarchy reads F^d for the swing foot
+    (its F/T sensor reads the foot's own inertia there, not ground); later in the swing, and
+    for the standing foot throughout, it reads the wrench as measured."""
     support, phase = np.asarray(PLAN.support), np.asarray(PLAN.swing_phase)
     sw = 1  # the right foot takes the first step
     swinging = (support[:, sw] < 0.5) & (support[:, 1 - sw] > 0.5)
     early = int(np.flatnonzero(swinging & (phase[:, sw] > 0.1) & (phase[:, sw] < 0.25))[0])
     late = int(np.flatnonzero(swinging & (phase[:, sw] > 0.35))[0])
     measured = jnp.zeros((2, 3)).at[sw].set(jnp.array([35.0, 4.0, -2.0])).at[1 - sw].set(jnp.array([400.0, 6.0, 1.0]))
-    default = st.StabilizerConfig()
-    assert default.lift_mask_phase == 0.3
-    whole = dataclasses_replace(default, lift_mask_band_nm=1.0e3)  # the torques masked too
-    for cfg, torques_masked in ((default, False), (whole, True)):
-        for k, masked in ((early, True), (late, False)):
-            plan_t = _plan_at(k)
-            assert float(plan_t.wrench_des[sw, 0]) == 0.0  # a swing foot's F^d carries nothing
-            obs = _obs(plan_t, _joints(plan_t), (0.0, 0.0))._replace(wrench=measured)
-            corr, _ = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S)
-            off, _ = st.stabilizer_step(dataclasses_replace(cfg, lift_mask_phase=0.0), st.stabilizer_init(), obs,
-                                        plan_t, DT_S)
-            assert float(off.wrench[sw, 0]) == float(measured[sw, 0])  # unmasked, the inertia is read
-            want = np.asarray(off.wrench[sw])
-            if masked:
-                want = np.where([True, torques_masked, torques_masked], np.asarray(corr.wrench_des[sw]), want)
-            np.testing.assert_allclose(np.asarray(corr.wrench[sw]), want, rtol=0, atol=BAND_TOL)
-            np.testing.assert_array_equal(np.asarray(corr.wrench[1 - sw]), np.asarray(off.wrench[1 - sw]))
+    cfg = st.StabilizerConfig(lift_mask_phase=0.3)
+    for k, masked in ((early, True), (late, False)):
+        plan_t = _plan_at(k)
+        assert float(plan_t.wrench_des[sw, 0]) == 0.0  # a swing foot's F^d carries nothing
+        obs = _obs(plan_t, _joints(plan_t), (0.0, 0.0))._replace(wrench=measured)
+        corr, _ = st.stabilizer_step(cfg, st.stabilizer_init(), obs, plan_t, DT_S)
+        off, _ = st.stabilizer_step(dataclasses_replace(cfg, lift_mask_phase=0.0), st.stabilizer_init(), obs,
+                                    plan_t, DT_S)
+        assert float(off.wrench[sw, 0]) == float(measured[sw, 0])  # unmasked, the inertia is read
+        want = corr.wrench_des[sw] if masked else off.wrench[sw]
+        np.testing.assert_array_equal(np.asarray(corr.wrench[sw]), np.asarray(want))
+        np.testing.assert_array_equal(np.asarray(corr.wrench[1 - sw]), np.asarray(off.wrench[1 - sw]))
     # With dead bands of 20 N and 3 N m the lifting foot's error passes beyond them only.
     plan_t = _plan_at(early)
     obs = _obs(plan_t, _joints(plan_t), (0.0, 0.0))._replace(wrench=measured)
-    banded = dataclasses_replace(default, lift_mask_band_n=20.0, lift_mask_band_nm=3.0)
+    banded = dataclasses_replace(cfg, lift_mask_band_n=20.0, lift_mask_band_nm=3.0)
     corr, _ = st.stabilizer_step(banded, st.stabilizer_init(), obs, plan_t, DT_S)
     err = np.asarray(measured[sw]) - np.asarray(corr.wrench_des[sw])
     want = np.asarray(corr.wrench_des[sw]) + np.sign(err) * np.maximum(np.abs(err) - [20.0, 3.0, 3.0], 0.0)

@@ -87,11 +87,11 @@ own inertia, tens of newtons, as if the ground pushed it; Holding, the paper's s
 admittance, answers that by lifting the foot further, and the standing foot carries the extra
 acceleration of the leg (on Fig. 10's stair that load was the landing window's peak,
 ``benchmarks/RESULTS.md``).  A foot rising from the ground it left cannot meet ground, so for
-the first ``lift_mask_phase`` of a swing (0: off) the hierarchy reads that foot's vertical
-force error only beyond a dead band (by default wider than any reading, so it reads F^d), and
-Holding relaxes toward rest while the foot travels at its full height.  The share is the
-gait's default rise (``GaitConfig.swing_rise_share``), below the earliest a 5 cm lift can meet
-a higher ground, its descent.  The torques have a band of their own, by default none: a foot
+the first ``lift_mask_phase`` of a swing (0: off) the hierarchy reads that foot's wrench error
+only beyond a dead band (by default wider than any reading, so it reads F^d), and Holding
+relaxes toward rest while the foot travels at its full height.  The share
+is above the gait's default rise (``GaitConfig.swing_rise_share``) and below the earliest a
+5 cm lift can meet a higher ground, its descent.  The torques have a band of their own: a foot
 peeling off a stair's edge or a tilted plate reads ground in its torques early in the lift,
 which Holding's pitch and roll need (masked with the force, Table II's peaks rose,
 ``benchmarks/RESULTS.md``).
@@ -138,8 +138,8 @@ class TerrainConfig:
     predict_slope: the swing foot aims at the standing foot's plane, not its height.
     pelvis_filter_s: time constant of the pelvis height's critically damped filter [s].
     pelvis_rate_limit_m_s: bound on the target's rate that the filter feeds forward [m/s].
-    pelvis_accel_limit_m_s2: bound on the filter's acceleration [m/s^2] (100 bounds nothing
-      that the default filter does).
+    pelvis_accel_limit_m_s2: bound on the filter's acceleration [m/s^2] (the default, 100,
+      bounds nothing that the default filter does).
     press_speed_m_s: the fastest a landed foot's reference goes down into its ground [m/s].
     """
 
@@ -156,7 +156,7 @@ class TerrainConfig:
     predict_slope: bool = True
     pelvis_filter_s: float = 0.15
     pelvis_rate_limit_m_s: float = 0.5
-    pelvis_accel_limit_m_s2: float = 1.0
+    pelvis_accel_limit_m_s2: float = 100.0
     press_speed_m_s: float = 0.1
 
     def validate(self):
@@ -301,8 +301,7 @@ class StabilizerConfig:
     (``terrain.latch_s``) has passed; ``lift_mask_phase``: the share of a swing, from its
     lift-off, in which the hierarchy reads the swing foot's wrench error to F^d only beyond a
     dead band of ``lift_mask_band_n`` [N] on the force and ``lift_mask_band_nm`` [N m] on the
-    torques (0: no mask; the default bands mask the vertical force and leave the torques as
-    measured; module docstring).
+    torques (0: no mask; the default bands mask the whole wrench; module docstring).
     """
 
     on: bool = True
@@ -314,9 +313,9 @@ class StabilizerConfig:
     com_height_m: float = 0.7
     torque_filter_s: float = 0.012
     torque_filter_after_latch: bool = True
-    lift_mask_phase: float = 0.3
+    lift_mask_phase: float = 0.0
     lift_mask_band_n: float = 1.0e4
-    lift_mask_band_nm: float = 0.0
+    lift_mask_band_nm: float = 1.0e3
 
     def validate(self) -> "StabilizerConfig":
         for name in ("terrain", "dcm", "force_difference", "attitude", "foot_damping"):
@@ -596,15 +595,12 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         # The filter's acceleration on a jump of the target goes as the inverse square of its
         # time constant: with a fast one, a foot landing on a stair (the target jumps by half the
         # stair's height) throws the whole body up onto the standing foot, Fig. 10's peak
-        # (RESULTS, "Blind walking, tenth pass"); the slow default keeps most of that off the
-        # standing foot, and the acceleration's bound (``pelvis_accel_limit_m_s2``, 1 m/s^2, a
-        # tenth of g: 45 N on the standing foot) the rest: the latch's own low-pass moves the
-        # target within tens of milliseconds, and with its rate fed forward (bounded by
-        # ``pelvis_rate_limit_m_s``) the slow filter alone followed that closely enough to load
-        # the standing foot when the swing foot met the stair early.  A 5 deg slope at
-        # 4.09 km/h asks 0.1 m/s of the pelvis, which the bound reaches in 0.1 s.  A fast filter
-        # with the bounds tracks flat ground's small latched moves better, but with the lift's
-        # mask it raised Fig. 10's window (RESULTS, "eleventh" and "thirteenth pass").
+        # (RESULTS, "Blind walking, tenth pass"); the slow default keeps that off the standing
+        # foot.  The slow filter also lags flat ground's small latched moves, so the fed-forward
+        # rate (``pelvis_rate_limit_m_s``) and the acceleration (``pelvis_accel_limit_m_s2``) can
+        # be bounded instead, with a fast filter: a jump becomes a ramp and a ramp is still
+        # followed without lag.  The bounds' defaults leave the slow filter as it is; RESULTS
+        # ("eleventh pass") says why the fast, bounded one is not the default.
         heading_to = jnp.where(support > 0.5, state.base_m, ground_z + (target - ground_z) * phase)
         pelvis_target = jnp.mean(jnp.where(landed, ground_z, heading_to))
         w_p = 1.0 / tcfg.pelvis_filter_s
