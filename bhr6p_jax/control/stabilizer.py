@@ -119,6 +119,11 @@ from bhr6p_jax.robot import kinematics as kin
 GRAVITY_M_S2 = 9.81
 
 
+def _beyond_dead_band(err, band):
+    """The part of ``err`` beyond a symmetric dead band ``band`` (0 inside it), with its sign."""
+    return jnp.sign(err) * jnp.maximum(jnp.abs(err) - band, 0.0)
+
+
 def _check(name, ok, what):
     if not ok:
         raise ValueError(f"{name}: {what}")
@@ -698,8 +703,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         des = wrench_des.astype(wrench_read.dtype)
         band = jnp.asarray([cfg.lift_mask_band_n, cfg.lift_mask_band_nm, cfg.lift_mask_band_nm], wrench_read.dtype)
         err = wrench_read - des
-        beyond = jnp.sign(err) * jnp.maximum(jnp.abs(err) - band, 0.0)
-        wrench_read = jnp.where(lifting, des + beyond, wrench_read)
+        wrench_read = jnp.where(lifting, des + _beyond_dead_band(err, band), wrench_read)
 
     # ---- foot damping beyond the latch -------------------------------------------------------
     damping_tilt = state.damping_tilt_rad
@@ -707,7 +711,7 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         fd = cfg.foot_damping
         err = torque - wrench_des[:, 1:].astype(dtype)
         band = fd.dead_band_m * gains.foot_damping_dead_band_scale * jnp.maximum(fz, 0.0)[:, None]
-        err = jnp.sign(err) * jnp.maximum(jnp.abs(err) - band, 0.0)
+        err = _beyond_dead_band(err, band)
         active = (now & (contact_s > tcfg.latch_s))[:, None]
         rate = jnp.where(active, fd.gain_rad_per_nm_s * gains.foot_damping_gain_scale * err, 0.0) - damping_tilt / fd.return_s
         damping_tilt = jnp.clip(damping_tilt + dt_s * rate, -fd.limit_rad, fd.limit_rad)
