@@ -270,6 +270,43 @@ def test_the_torques_the_hierarchy_reads_are_low_passed_and_the_force_is_not():
                                rtol=1e-5)
 
 
+def test_the_command_delay_is_predicted_from_the_adjustments_not_yet_acting():
+    """With a delay of d periods, the hierarchy reads each loaded foot's ankle torques less the
+    sole's stiffness times its [pitch, roll] adjustments of the last d periods (what the servos
+    have been told but not yet done), scaled by the foot's load up to ``gate_n``; without a
+    delay it reads them as measured.  The engine's delay is the robot's own command delay."""
+    k_nm_rad, gate_n, d = 1000.0, 100.0, 2
+    dc = st.DelayCompensationConfig(robot_delay=False, periods=d, stiffness_nm_per_rad=k_nm_rad, gate_n=gate_n)
+    cfg = st.StabilizerConfig(torque_filter_s=0.0, delay_compensation=dc)
+    plan_t = _plan_at(10)
+    obs = _obs(plan_t, _joints(plan_t), (220.0, 40.0))  # the right foot carries 40 % of the gate
+    torque = jnp.array([[8.0, -3.0], [-5.0, 2.0]], jnp.float32)
+    obs = obs._replace(wrench=obs.wrench.at[:, 1:].set(torque))
+    state = st.stabilizer_init()
+    adjustments = [jnp.array([[0.01, 0.002, -0.001], [0.0, -0.004, 0.003]]),
+                   jnp.array([[0.0, 0.005, 0.0], [0.0, 0.001, -0.002]]),
+                   jnp.array([[0.0, -0.001, 0.004], [0.0, 0.002, 0.001]])]
+    for a in adjustments:
+        state = st.record_adjustment(cfg, state, a)
+    corr, _ = st.stabilizer_step(cfg, state, obs, plan_t, DT_S)
+    unseen = np.asarray(adjustments[-1][:, 1:] - adjustments[-1 - d][:, 1:])
+    loaded = np.array([[1.0], [0.4]])
+    np.testing.assert_allclose(np.asarray(corr.wrench[:, 1:]), np.asarray(torque) - loaded * k_nm_rad * unseen,
+                               rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(corr.wrench[:, 0]), np.asarray(obs.wrench[:, 0]))
+    # No delay: nothing recorded, nothing predicted.
+    none = dataclasses_replace(cfg, delay_compensation=dataclasses_replace(dc, periods=0))
+    assert st.record_adjustment(none, state, adjustments[0]) is state
+    corr, _ = st.stabilizer_step(none, state, obs, plan_t, DT_S)
+    np.testing.assert_array_equal(np.asarray(corr.wrench), np.asarray(obs.wrench))
+    # The engine's robot: the ideal one has no command delay, `realistic` one period.
+    auto = st.StabilizerConfig()
+    assert auto.for_robot(0).compensated_periods == 0
+    assert auto.for_robot(1).compensated_periods == 1
+    assert dataclasses_replace(auto, on=False).for_robot(1).compensated_periods == 0
+    assert cfg.for_robot(1).compensated_periods == d  # a fixed delay stays as given
+
+
 def test_the_lift_s_inertia_is_masked_from_the_hierarchy():
     """In the first ``lift_mask_phase`` of a swing the hierarchy reads F^d for the swing foot
     (its F/T sensor reads the foot's own inertia there, not ground); later in the swing, and
@@ -408,6 +445,9 @@ def test_off_changes_nothing():
     ("foot_damping.dead_band_m", -0.01, "engine.stabilizer.foot_damping: dead_band_m"),
     ("lift_mask_phase", 0.8, "engine.stabilizer: lift_mask_phase: must lie in [0, 0.5]"),
     ("lift_mask_band_nm", -1.0, "engine.stabilizer: lift_mask_band_nm: must lie in [0, 1e3] N m"),
+    ("delay_compensation.periods", 9, "engine.stabilizer.delay_compensation: periods: must lie in [0, 3]"),
+    ("delay_compensation.stiffness_nm_per_rad", -1.0, "engine.stabilizer.delay_compensation: stiffness_nm_per_rad"),
+    ("delay_compensation.gate_n", 0.0, "engine.stabilizer.delay_compensation: gate_n: must lie in [1, 1e4] N"),
 ])
 def test_bad_settings_are_one_line_errors(key, value, needle):
     *section, name = key.split(".")

@@ -96,6 +96,21 @@ peeling off a stair's edge or a tilted plate reads ground in its torques early i
 which Holding's pitch and roll need (masked with the force, Table II's peaks rose,
 ``benchmarks/RESULTS.md``).
 
+**The command delay predicted** (``delay_compensation``, a Smith predictor of the ankle
+torques).  A built robot's command reaches its servos a bus cycle after the sensors it was
+computed from were read, and Compliance's pitch loop, stiff and fast, loses its margin to that
+delay: a standing foot rocks heel to toe at tens of hertz until the robot falls
+(``benchmarks/RESULTS.md``, "Randomized robots").  The torque a foot will meet once the
+adjustments already commanded but not yet acting take effect is predicted from a sole's
+rotational stiffness, ``tau_pred = tau - k (a_{t-1} - a_{t-1-d})`` per axis (``a`` the hierarchy's
+pitch and roll adjustments, ``d`` the delay in control periods, the prediction scaled by the
+foot's load up to ``gate_n``), and the hierarchy reads that.  The delay is the robot's own
+command delay (``randomize.servo_delay_periods``, its least value: a bus cycle is a design
+constant the controller is built for, not a draw), so on the ideal robot, which has none,
+nothing changes; a sensor delay that varies per robot is not predicted.  The stiffness is
+below the ankle servos' 3000 N m/rad: the foot and the body give too, and a prediction
+stiffer than the loop's own turns the loop unstable (RESULTS, "fifteenth pass").
+
 The stabilizer runs before the hierarchy each control period:
 ``stabilizer_step(cfg, state, obs, plan_t, dt_s) -> (Correction, state)``; the
 engine gives the hierarchy the corrected F^d, the wrench as it reads it and the
@@ -104,6 +119,7 @@ pytree carried per world.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -295,6 +311,37 @@ class FootDampingConfig:
         return self
 
 
+MAX_COMPENSATED_PERIODS = 3
+
+
+@dataclass(frozen=True)
+class DelayCompensationConfig:
+    """The ankle torques' Smith predictor (module docstring).
+
+    robot_delay: predict the robot's own command delay (the engine puts it in ``periods``).
+    periods: control periods between a command and its action that the prediction covers,
+      where ``robot_delay`` is false (0: none).
+    stiffness_nm_per_rad: a standing sole's torque per radian of ankle pitch or roll command
+      [N m/rad], one value for both axes.
+    gate_n: vertical force from which a foot counts as fully loaded [N]; the prediction is
+      scaled by ``min(F_z / gate_n, 1)``, so a swinging foot is not predicted.
+    """
+
+    on: bool = True
+    robot_delay: bool = True
+    periods: int = 0
+    stiffness_nm_per_rad: float = 1000.0
+    gate_n: float = 100.0
+
+    def validate(self):
+        _check("periods", 0 <= self.periods <= MAX_COMPENSATED_PERIODS,
+               f"must lie in [0, {MAX_COMPENSATED_PERIODS}] control periods, got {self.periods}")
+        _check("stiffness_nm_per_rad", 0.0 <= self.stiffness_nm_per_rad <= 1.0e5,
+               f"must lie in [0, 1e5] N m/rad, got {self.stiffness_nm_per_rad}")
+        _check("gate_n", 1.0 <= self.gate_n <= 1.0e4, f"must lie in [1, 1e4] N, got {self.gate_n}")
+        return self
+
+
 @dataclass(frozen=True)
 class StabilizerConfig:
     """Static settings of the stabilizer (hashable; a change recompiles).
@@ -315,6 +362,7 @@ class StabilizerConfig:
     force_difference: ForceDifferenceConfig = field(default_factory=ForceDifferenceConfig)
     attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
     foot_damping: FootDampingConfig = field(default_factory=FootDampingConfig)
+    delay_compensation: DelayCompensationConfig = field(default_factory=DelayCompensationConfig)
     com_height_m: float = 0.7
     torque_filter_s: float = 0.012
     torque_filter_after_latch: bool = True
@@ -323,7 +371,7 @@ class StabilizerConfig:
     lift_mask_band_nm: float = 1.0e3
 
     def validate(self) -> "StabilizerConfig":
-        for name in ("terrain", "dcm", "force_difference", "attitude", "foot_damping"):
+        for name in ("terrain", "dcm", "force_difference", "attitude", "foot_damping", "delay_compensation"):
             try:
                 getattr(self, name).validate()
             except ValueError as err:
@@ -359,6 +407,21 @@ class StabilizerConfig:
     @property
     def foot_damping_on(self) -> bool:
         return self.on and self.terrain.on and self.foot_damping.on
+
+    @property
+    def compensated_periods(self) -> int:
+        """Control periods the torque prediction covers (0: off)."""
+        dc = self.delay_compensation
+        return dc.periods if self.on and dc.on else 0
+
+    def for_robot(self, command_delay_periods: int) -> "StabilizerConfig":
+        """This config with the delay compensation's ``periods`` set to the robot's command delay
+        where ``robot_delay`` asks for it."""
+        dc = self.delay_compensation
+        if not dc.robot_delay:
+            return self
+        periods = min(int(command_delay_periods), MAX_COMPENSATED_PERIODS)
+        return dataclasses.replace(self, delay_compensation=dataclasses.replace(dc, periods=periods))
 
 
 OFF = StabilizerConfig(on=False)
@@ -411,6 +474,9 @@ class StabilizerState(NamedTuple):
     attitude_rad: jnp.ndarray  # (2,) the trunk attitude correction c, [pitch, roll]
     torque_nm: jnp.ndarray  # (2, 2) the low-passed ankle torques [tau_y, tau_x] the hierarchy reads
     damping_tilt_rad: jnp.ndarray  # (2, 2) the foot damping's added [pitch, roll] of each foot
+    # (MAX_COMPENSATED_PERIODS + 1, 2, 2) the hierarchy's [pitch, roll] adjustments of the last
+    # periods, newest first (:func:`record_adjustment`)
+    adjustment_rad: jnp.ndarray
 
 
 def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
@@ -424,6 +490,7 @@ def stabilizer_init(dtype=jnp.float32) -> StabilizerState:
         foot_error_m=z22,
         force_difference_m=jnp.zeros((), dtype), offset_m=z2, load_share=jnp.full((N_LEGS,), 0.5, dtype),
         attitude_rad=jnp.zeros((2,), dtype), torque_nm=z22, damping_tilt_rad=z22,
+        adjustment_rad=jnp.zeros((MAX_COMPENSATED_PERIODS + 1, N_LEGS, 2), dtype),
     )
 
 
@@ -705,6 +772,15 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         err = wrench_read - des
         wrench_read = jnp.where(lifting, des + _beyond_dead_band(err, band), wrench_read)
 
+    # ---- the command delay predicted (module docstring) -------------------------------------
+    d_comp = cfg.compensated_periods
+    if d_comp > 0:
+        dc = cfg.delay_compensation
+        unseen = state.adjustment_rad[0] - state.adjustment_rad[d_comp]
+        loaded = jnp.clip(fz / dc.gate_n, 0.0, 1.0)[:, None]
+        predicted = wrench_read[:, 1:] - (loaded * dc.stiffness_nm_per_rad * unseen).astype(wrench_read.dtype)
+        wrench_read = jnp.concatenate([wrench_read[:, :1], predicted], axis=-1)
+
     # ---- foot damping beyond the latch -------------------------------------------------------
     damping_tilt = state.damping_tilt_rad
     if cfg.foot_damping_on:
@@ -736,5 +812,16 @@ def stabilizer_step(cfg: StabilizerConfig, state: StabilizerState, obs: Obs, pla
         com_error_m=com_err, com_rate_m_s=com_rate, foot_error_m=foot_err, force_difference_m=fdiff,
         offset_m=offset_now,
         load_share=share, attitude_rad=attitude, torque_nm=torque, damping_tilt_rad=damping_tilt,
+        adjustment_rad=state.adjustment_rad,
     )
     return corr, new_state
+
+
+def record_adjustment(cfg: StabilizerConfig, state: StabilizerState, adjustment) -> StabilizerState:
+    """Put the hierarchy's adjustment (2, 3) of this period, ``[dz, dpitch, droll]``, in the
+    history the torque prediction reads (a no-op where it is off)."""
+    if cfg.compensated_periods == 0:
+        return state
+    hist = state.adjustment_rad
+    newest = jnp.asarray(adjustment, hist.dtype)[None, :, 1:]
+    return state._replace(adjustment_rad=jnp.concatenate([newest, hist[:-1]], axis=0))

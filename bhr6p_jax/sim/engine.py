@@ -282,6 +282,9 @@ def make_rollout(
     sensing = rz.sensors_on or rz.varies("encoder_offset_rad")
     servo = rz.servo_on
     push = rz.push_on
+    # The stabilizer predicts the command delay the robot is built with (its least servo delay;
+    # none on the ideal robot), not the drawn part of it (control/stabilizer.py).
+    stab_cfg = cfg.stabilizer.for_robot(int(rz.servo_delay_periods.lo))
 
     def world(m: mjx.Model, plan: Plan, params, init: WorldInit):
         key_j, key_n = jax.random.split(init.key)
@@ -323,7 +326,7 @@ def make_rollout(
                 obs, _ = _observe(d, plan_t, weight_n, noise, sensed)
             stab = cfg.stabilizer.on
             if stab:
-                corr, sstate = stabilizer_lib.stabilizer_step(cfg.stabilizer, sstate, obs, plan_t, dt, gains)
+                corr, sstate = stabilizer_lib.stabilizer_step(stab_cfg, sstate, obs, plan_t, dt, gains)
                 obs_c = obs._replace(wrench=corr.wrench, wrench_des=corr.wrench_des, ground_offset_m=corr.ground_offset_m)
             else:
                 obs_c = obs
@@ -332,6 +335,8 @@ def make_rollout(
                 adjustment, cstate_new, info = step_with_info(params, cstate, obs_c, dt)
             else:
                 adjustment, cstate_new = controller.step(params, cstate, obs_c, dt)
+            if stab:
+                sstate = stabilizer_lib.record_adjustment(stab_cfg, sstate, adjustment)
             yaw_offset = None
             if cfg.heading.on:
                 yaw_offset, hstate = heading_lib.heading_step(cfg.heading, hstate, obs, dt)
