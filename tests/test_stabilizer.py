@@ -13,7 +13,7 @@ from bhr6p_jax.control import stabilizer as st
 from bhr6p_jax.control.base import Obs
 from bhr6p_jax.planning import GaitConfig, make_plan
 from bhr6p_jax.robot import constants as rc
-from bhr6p_jax.sim import engine
+from bhr6p_jax.sim import engine, randomize
 
 DT_S = 0.004
 FK_TOL_M = 2e-5  # float32 IK -> FK round trip of a sole height
@@ -305,6 +305,9 @@ def test_the_command_delay_is_predicted_from_the_adjustments_not_yet_acting():
     assert auto.for_robot(1).compensated_periods == 1
     assert dataclasses_replace(auto, on=False).for_robot(1).compensated_periods == 0
     assert cfg.for_robot(1).compensated_periods == d  # a fixed delay stays as given
+    # The history holds every delay a randomized robot can have.
+    assert st.MAX_COMPENSATED_PERIODS == randomize.MAX_DELAY_PERIODS
+    assert auto.for_robot(randomize.MAX_DELAY_PERIODS).compensated_periods == randomize.MAX_DELAY_PERIODS
 
 
 def test_the_lift_s_inertia_is_masked_from_the_hierarchy():
@@ -445,7 +448,7 @@ def test_off_changes_nothing():
     ("foot_damping.dead_band_m", -0.01, "engine.stabilizer.foot_damping: dead_band_m"),
     ("lift_mask_phase", 0.8, "engine.stabilizer: lift_mask_phase: must lie in [0, 0.5]"),
     ("lift_mask_band_nm", -1.0, "engine.stabilizer: lift_mask_band_nm: must lie in [0, 1e3] N m"),
-    ("delay_compensation.periods", 9, "engine.stabilizer.delay_compensation: periods: must lie in [0, 3]"),
+    ("delay_compensation.periods", 11, "engine.stabilizer.delay_compensation: periods: must lie in [0, 10]"),
     ("delay_compensation.stiffness_nm_per_rad", -1.0, "engine.stabilizer.delay_compensation: stiffness_nm_per_rad"),
     ("delay_compensation.gate_n", 0.0, "engine.stabilizer.delay_compensation: gate_n: must lie in [1, 1e4] N"),
 ])

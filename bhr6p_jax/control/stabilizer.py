@@ -311,7 +311,9 @@ class FootDampingConfig:
         return self
 
 
-MAX_COMPENSATED_PERIODS = 3
+# Every command delay the randomization can draw (``sim.randomize.MAX_DELAY_PERIODS``, which
+# ``tests/test_stabilizer.py`` holds equal), so a robot's delay is predicted whole, never cut.
+MAX_COMPENSATED_PERIODS = 10
 
 
 @dataclass(frozen=True)
@@ -420,8 +422,7 @@ class StabilizerConfig:
         dc = self.delay_compensation
         if not dc.robot_delay:
             return self
-        periods = min(int(command_delay_periods), MAX_COMPENSATED_PERIODS)
-        return dataclasses.replace(self, delay_compensation=dataclasses.replace(dc, periods=periods))
+        return dataclasses.replace(self, delay_compensation=dataclasses.replace(dc, periods=int(command_delay_periods)))
 
 
 OFF = StabilizerConfig(on=False)
